@@ -1,0 +1,28 @@
+# Everything a fresh machine with python3 (>= 3.11) and make needs: `make run`, `make test`, `make reproduce`.
+PYTHON ?= python3
+VENV := .venv
+BIN := $(VENV)/bin
+STAMP := $(VENV)/.installed
+
+.PHONY: install run test lint reproduce reproduce-full bench clean
+
+$(STAMP): pyproject.toml
+	$(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install --quiet --upgrade pip
+	$(BIN)/python -m pip install --quiet -e ".[dev]"
+	touch $(STAMP)
+
+install: $(STAMP)
+
+run: $(STAMP)
+	$(BIN)/sphere-md run --out run.nc
+
+test: $(STAMP)
+	$(BIN)/ruff check sphere_md tests experiments benchmarks
+	$(BIN)/python -m pytest -q
+
+lint: $(STAMP)
+	$(BIN)/ruff check sphere_md tests experiments benchmarks
+
+clean:
+	rm -rf $(VENV) .pytest_cache .ruff_cache run.nc

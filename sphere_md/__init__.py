@@ -1,0 +1,28 @@
+"""sphere_md: differentiable, vectorised simulation of soft frictional disks on a sphere (JAX).
+
+    import sphere_md as sm
+    params = sm.Params(radius=10.0)                      # the paper's defaults
+    state = sm.random_state(params, n=100, seed=0)
+    result = sm.simulate(params, state, steps=10000, dt=1e-3, record_every=100)
+    ds = sm.to_xarray(result)                            # contract.md layout
+
+Layers: space -> forces -> integrators -> simulation -> (ensembles, sensitivity) -> io / cli.
+"""
+
+from sphere_md._version import __version__
+from sphere_md.forces import Interactions, interactions
+from sphere_md.initial import pad_state, random_state
+from sphere_md.io import open_sphere_md, read_final_state, to_xarray, write_netcdf
+from sphere_md.observables import angular_momentum_z, kinetic_energy, kinetic_energy_rotation
+from sphere_md.params import Params, contact_time, pair_contact_time, pair_restitution, wall_damping
+from sphere_md.simulation import SimulationResult, simulate
+from sphere_md.space import geodesic_distance, sphere_space, strip_space
+from sphere_md.state import State, make_state
+from sphere_md.validation import InputError
+
+__all__ = [
+    "__version__", "Interactions", "InputError", "Params", "SimulationResult", "State", "angular_momentum_z",
+    "contact_time", "geodesic_distance", "interactions", "kinetic_energy", "kinetic_energy_rotation",
+    "make_state", "open_sphere_md", "pad_state", "pair_contact_time", "pair_restitution", "random_state",
+    "read_final_state", "simulate", "sphere_space", "strip_space", "to_xarray", "wall_damping", "write_netcdf",
+]

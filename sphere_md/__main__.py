@@ -1,0 +1,5 @@
+import sys
+
+from sphere_md.cli import main
+
+sys.exit(main())

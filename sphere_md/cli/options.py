@@ -1,0 +1,107 @@
+"""Options shared by the subcommands (contract.md), and their translation into Params and run settings."""
+
+from __future__ import annotations
+
+import argparse
+import math
+
+from sphere_md.params import ABLATIONS, CONTACT_LAWS, Params
+from sphere_md.validation import InputError, check_range
+
+# Geometry options default to None so that an explicit value can be told from the default (for --init).
+MODEL_DEFAULTS = dict(radius=10.0, n=100, latitude=45.0, k_n=2000.0, gamma_n=25.0, gamma_s=25.0, mu=0.45,
+                      wall_restitution=0.75, gravity=1.0, drive_amplitude=0.0, drive_frequency=0.0)
+RUN_DEFAULTS = dict(steps=10000, dt=1e-3, record_every=100, seed=0, speed=1.0)
+
+
+def _float(text):
+    try:
+        return float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+
+
+def _int(text):
+    try:
+        value = float(text)
+        if not math.isfinite(value) or value != int(value):
+            raise ValueError
+        return int(value)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+
+
+def add_model_options(parser: argparse.ArgumentParser, geometry: bool = True, n: bool = True):
+    g = parser.add_argument_group("model options (defaults = the paper, physics.md)")
+    if geometry:
+        g.add_argument("--radius", type=_float, default=None, help="sphere radius R in d (default 10)")
+        g.add_argument("--latitude", type=_float, default=None,
+                       help="the parallels sit at latitudes +DEG and -DEG (default 45)")
+        g.add_argument("--band-width", type=_float, default=None,
+                       help="instead of --latitude: arc length W between the parallels in d (latitude = W / 2R)")
+    if n:
+        g.add_argument("--n", type=_int, default=None, help="number of disks (default 100)")
+    g.add_argument("--k-n", type=_float, default=MODEL_DEFAULTS["k_n"], help="normal spring K_n in m g / d (2000)")
+    g.add_argument("--gamma-n", type=_float, default=MODEL_DEFAULTS["gamma_n"], help="normal damping (25)")
+    g.add_argument("--gamma-s", type=_float, default=MODEL_DEFAULTS["gamma_s"], help="shear damping (25)")
+    g.add_argument("--mu", type=_float, default=MODEL_DEFAULTS["mu"], help="Coulomb cap of the shear force (0.45)")
+    g.add_argument("--wall-restitution", type=_float, default=MODEL_DEFAULTS["wall_restitution"],
+                   help="restitution of a head-on impact on a parallel (0.75)")
+    g.add_argument("--gravity", type=_float, default=MODEL_DEFAULTS["gravity"], help="g along -z (1)")
+    g.add_argument("--flat", action="store_true", help="the R -> infinity limit: a periodic flat strip, same width")
+    g.add_argument("--integrator", default="verlet", help="verlet (geodesic velocity Verlet, default) or gear")
+    g.add_argument("--clamp-normal", action="store_true", help="clamp the normal force at zero (no dashpot pull)")
+    g.add_argument("--contact-law", choices=CONTACT_LAWS, default="linear",
+                   help="linear spring (the paper's simplified Hertz, default) or hertz (K_n delta^1.5)")
+    g.add_argument("--ablation", choices=[a for a in ABLATIONS], default="none",
+                   help="reproduce a classic mistake (physics.md section 3), for science only")
+    g.add_argument("--zero-momentum", action="store_true",
+                   help="draw initial velocities with zero net L_z (sphere) or P_x (strip)")
+    g.add_argument("--drive-amplitude", type=_float, default=MODEL_DEFAULTS["drive_amplitude"],
+                   help="the bottom parallel vibrates in latitude with this amplitude in d (0 = off)")
+    g.add_argument("--drive-frequency", type=_float, default=MODEL_DEFAULTS["drive_frequency"],
+                   help="frequency of the vibration in sqrt(g/d)")
+
+
+def add_run_options(parser: argparse.ArgumentParser):
+    g = parser.add_argument_group("run options")
+    g.add_argument("--steps", type=_int, default=RUN_DEFAULTS["steps"], help="number of steps (10000)")
+    g.add_argument("--dt", type=_float, default=RUN_DEFAULTS["dt"], help="time step in sqrt(d/g) (1e-3)")
+    g.add_argument("--record-every", type=_int, default=RUN_DEFAULTS["record_every"],
+                   help="record the series every this many steps (100); must divide --steps")
+    g.add_argument("--seed", type=_int, default=RUN_DEFAULTS["seed"], help="random seed of the initial state (0)")
+    g.add_argument("--speed", type=_float, default=RUN_DEFAULTS["speed"],
+                   help="initial speed of every disk, random directions (1)")
+    g.add_argument("--force", action="store_true",
+                   help="run past the accuracy checks (dt > t_c/10, dense packing) with a warning")
+    g.add_argument("--x64", action="store_true", help="double precision (default float32)")
+    g.add_argument("--progress", dest="progress", action="store_true", default=None,
+                   help="show a progress bar (default: when stderr is a terminal)")
+    g.add_argument("--no-progress", dest="progress", action="store_false")
+
+
+def resolve_latitude(args, radius: float) -> float:
+    """Latitude in degrees from --latitude or --band-width (not both)."""
+    if args.latitude is not None and args.band_width is not None:
+        raise InputError("give either --latitude or --band-width, not both")
+    if args.band_width is not None:
+        width = check_range("--band-width", args.band_width, 0.0, None, low_open=True)
+        return math.degrees(width / (2 * radius))
+    return MODEL_DEFAULTS["latitude"] if args.latitude is None else args.latitude
+
+
+def params_from_args(args, radius: float, latitude_deg: float) -> Params:
+    """Params for the parsed options with the given geometry (latitude in degrees, checked to be in (0, 90))."""
+    check_range("--radius", radius, 0.0, None, low_open=True)
+    check_range("--latitude", latitude_deg, 0.0, 90.0, low_open=True, high_open=True)
+    return Params(radius=radius, latitude=math.radians(latitude_deg), k_n=args.k_n, gamma_n=args.gamma_n,
+                  gamma_s=args.gamma_s, mu=args.mu, wall_restitution=args.wall_restitution, gravity=args.gravity,
+                  drive_amplitude=args.drive_amplitude, drive_frequency=args.drive_frequency, flat=args.flat,
+                  clamp_normal=args.clamp_normal, contact_law=args.contact_law, ablation=args.ablation)
+
+
+def run_attrs(args) -> dict:
+    """Run options stored as file attributes (contract.md names)."""
+    return dict(integrator=args.integrator, dt=args.dt, steps=args.steps, record_every=args.record_every,
+                seed=args.seed, speed=args.speed, x64=int(args.x64), zero_momentum=int(args.zero_momentum),
+                force=int(args.force))

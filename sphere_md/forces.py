@@ -1,0 +1,187 @@
+"""All forces of the model in one fused pass: contacts, walls, gravity (physics.md section 2).
+
+Everything works on the embedding of :mod:`sphere_md.space` (unit normals n and tangent velocities in R^3, or
+(x, y, 0) on the strip) and returns tangent forces in R^3, so the same code serves the sphere, the strip, and
+every integrator.  One call gives the force, the dissipated and injected power, the potential energy and
+the contact statistics, so an integrator never evaluates the pairs twice; XLA drops what a caller ignores.
+
+Sign conventions, for the disk-disk contact (on disk i; j gets the mirror image):
+  overlap        delta = d_ij - s_ij,  d_ij = (d_i + d_j) / 2
+  approach rate  ds/dt = -(v_i . t_ij) - (v_j . t_ji)   (negative while approaching)
+  normal force   F_n = K_n delta - m_e gamma_n ds/dt     acting along -t_ij (repulsive when positive)
+                 (K_n delta^(3/2) for contact_law="hertz"; F_n >= 0 enforced only with clamp_normal)
+  shear force    v_s = (v_i - v_j) . b_ij, F_s = -sign(v_s) min(m_e gamma_s |v_s|, mu |F_n|) along b_ij
+  m_e            2 m_i m_j / (m_i + m_j), the paper's "mass of one disk" (= m for equal disks)
+The dissipative part of F_n is F_n - K_n delta; its power on the pair is (F_n - K_n delta) ds/dt <= 0, the
+shear power is -min(...) |v_s| <= 0.  Kinks: at delta = 0 the force is taken as zero (one-sided
+derivative from outside), at v_s = 0 sign(0) = 0, and at the Coulomb switch the derivative is the active
+branch's (jnp.minimum picks one); no norm is differentiated at zero.
+
+Walls (the two parallels): a disk whose centre is closer than d_i/2 to a parallel feels a linear spring
+K_n delta_w along the inward normal (-e_theta at the bottom, +e_theta at the top) plus a dashpot
+m gamma_w (rate of delta_w) with gamma_w from :func:`sphere_md.params.wall_damping`; frictionless.  The bottom
+parallel may vibrate, theta_bot(t) = theta_bot + (A/R) sin(2 pi f t): the dashpot then acts on the speed
+relative to the wall, and the wall's force times the wall's speed is the injected power.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax.numpy as jnp
+
+from sphere_md.params import Params, theta_bounds, wall_damping
+from sphere_md.space import chart_theta, frame_of, height, pair_geometry, up_tangent
+
+
+class Interactions(NamedTuple):
+    """Result of one force evaluation (per system; arrays are per disk).
+
+    force               total tangent force on each disk, (N, 3) [m g]
+    dissipated_power    -sum F_diss . v over all dissipative forces (>= 0 for a correct law) [m g^(3/2) d^(1/2)]
+    injected_power      power delivered by the driven wall [same units]
+    potential_energy    gravity + elastic contact + elastic wall energy [m g d]
+    n_contacts          number of touching disk pairs
+    max_overlap_ratio   per disk, max over its contacts of delta / d_ij (the guard stops a run above 1/2), (N,)
+    min_wall_gap        per disk, distance of the centre inside the band [d] (< 0: outside), (N,)
+    max_pair_power      max over pairs of the power of that pair's dissipative forces (> 0 exposes a law that
+                        is not purely dissipative, such as the frame-difference ablation)
+    """
+
+    force: jnp.ndarray
+    dissipated_power: jnp.ndarray
+    injected_power: jnp.ndarray
+    potential_energy: jnp.ndarray
+    n_contacts: jnp.ndarray
+    max_overlap_ratio: jnp.ndarray
+    min_wall_gap: jnp.ndarray
+    max_pair_power: jnp.ndarray
+
+
+def contact_pair_terms(pos_i, pos_j, vel_i, vel_j, diam_i, diam_j, mass_i, mass_j, pair_mask, params: Params,
+                       frames_i=None, frames_j=None):
+    """The disk-disk law for a batch of (i, j) rows, broadcast over leading axes.
+
+    Returns (force_i (..., 3), dissipative_power_i (...), elastic_energy (...), touching (...),
+    overlap_ratio (...)): the force of j on i, the power F_diss,ij . v_i of its dissipative part, the
+    elastic energy of the pair (counted once per row, so a double loop halves it), the contact indicator.
+    ``frames_*`` = (e_theta, e_phi) are needed only for the frame-difference ablation.
+    """
+    s, t_ij, t_ji, b = pair_geometry(pos_i, pos_j, params.radius, params.flat)
+    d_ij = 0.5 * (diam_i + diam_j)
+    m_e = 2.0 * mass_i * mass_j / (mass_i + mass_j)
+    overlap = d_ij - s
+    touching = pair_mask & (overlap > 0)
+    delta = jnp.where(touching, overlap, 0.0)
+
+    if params.ablation == "frame-difference" and not params.flat:
+        # The mistake of physics.md section 3: v_j's (v_theta, v_phi) components re-used in i's frame.
+        (e_theta_i, e_phi_i), (e_theta_j, e_phi_j) = frames_i, frames_j
+        v_j_in_i = (jnp.sum(vel_j * e_theta_j, -1)[..., None] * e_theta_i
+                    + jnp.sum(vel_j * e_phi_j, -1)[..., None] * e_phi_i)
+        relative = vel_i - v_j_in_i
+        s_dot = -jnp.sum(relative * t_ij, -1)
+        v_s = jnp.sum(relative * b, -1)
+    else:
+        s_dot = -jnp.sum(vel_i * t_ij, -1) - jnp.sum(vel_j * t_ji, -1)
+        v_s = jnp.sum((vel_i - vel_j) * b, -1)
+
+    if params.contact_law == "hertz":
+        sqrt_delta = jnp.sqrt(delta)
+        elastic = params.k_n * delta * sqrt_delta
+        energy = 0.4 * params.k_n * delta * delta * sqrt_delta
+    else:
+        elastic = params.k_n * delta
+        energy = 0.5 * params.k_n * delta * delta
+    normal = elastic - m_e * params.gamma_n * s_dot
+    if params.clamp_normal:
+        normal = jnp.maximum(normal, 0.0)
+    normal = jnp.where(touching, normal, 0.0)
+    normal_dissipative = normal - elastic
+    shear = -jnp.sign(v_s) * jnp.minimum(m_e * params.gamma_s * jnp.abs(v_s), params.mu * jnp.abs(normal))
+    shear = jnp.where(touching, shear, 0.0)
+
+    shear_force = shear[..., None] * b
+    force = -normal[..., None] * t_ij + shear_force
+    dissipative_force = -normal_dissipative[..., None] * t_ij + shear_force
+    power = jnp.sum(dissipative_force * vel_i, -1)
+    return force, power, energy, touching, jnp.where(touching, overlap / d_ij, 0.0)
+
+
+def all_pairs(pos, vel, active, diameter, mass, params: Params, frames=None):
+    """The pair loop over all N^2 ordered pairs (i != j, both active): the one place a neighbor list plugs in.
+
+    Returns (force (N, 3), dissipated_power, elastic_energy, n_contacts, max_overlap_ratio (N,), max_pair_power).
+    """
+    n = pos.shape[0]
+    pair_mask = active[:, None] & active[None, :] & ~jnp.eye(n, dtype=bool)
+    fi = fj = None
+    if frames is not None:
+        fi = (frames[0][:, None, :], frames[1][:, None, :])
+        fj = (frames[0][None, :, :], frames[1][None, :, :])
+    force, power, energy, touching, ratio = contact_pair_terms(
+        pos[:, None, :], pos[None, :, :], vel[:, None, :], vel[None, :, :],
+        diameter[:, None], diameter[None, :], mass[:, None], mass[None, :], pair_mask, params, fi, fj)
+    pair_power = power + power.T
+    return (jnp.sum(force, axis=1), -jnp.sum(power), 0.5 * jnp.sum(energy),
+            jnp.sum(touching) // 2, jnp.max(ratio, axis=1, initial=0.0), jnp.max(pair_power, initial=0.0))
+
+
+def wall_drive(params: Params, t):
+    """Bottom-wall offset and speed along e_theta: (A/R) sin(2 pi f t) [rad], 2 pi f A cos(2 pi f t) [d/time]."""
+    omega = 2.0 * jnp.pi * params.drive_frequency
+    return (params.drive_amplitude / params.radius) * jnp.sin(omega * t), params.drive_amplitude * omega * jnp.cos(omega * t)
+
+
+def wall_terms(pos, vel, active, diameter, mass, params: Params, t):
+    """Soft frictionless parallels: (force (N, 3), dissipated power, injected power, elastic energy, gaps (N,))."""
+    theta, e_theta = chart_theta(pos, params.radius, params.flat)
+    u = jnp.sum(vel * e_theta, -1)
+    theta_top, theta_bot = theta_bounds(params)
+    offset, wall_speed = wall_drive(params, t)
+    gamma_w = wall_damping(params)
+    half = 0.5 * diameter
+    gap_bottom = params.radius * (theta_bot + offset - theta)
+    gap_top = params.radius * (theta - theta_top)
+
+    def one_wall(gap, closing_speed):
+        overlap = half - gap
+        touching = active & (overlap > 0)
+        delta = jnp.where(touching, overlap, 0.0)
+        elastic = params.k_n * delta
+        push = elastic + mass * gamma_w * closing_speed
+        if params.clamp_normal:
+            push = jnp.maximum(push, 0.0)
+        push = jnp.where(touching, push, 0.0)
+        # The disk moves away from this wall at -closing_speed in the wall's frame.
+        dashpot_power = -(push - elastic) * closing_speed
+        return push, dashpot_power, 0.5 * params.k_n * delta * delta
+
+    push_bottom, power_bottom, energy_bottom = one_wall(gap_bottom, u - wall_speed)
+    push_top, power_top, energy_top = one_wall(gap_top, -u)
+    force = (push_top - push_bottom)[..., None] * e_theta
+    injected = jnp.sum(-push_bottom * wall_speed)
+    dissipated = -jnp.sum(power_bottom + power_top)
+    gaps = jnp.where(active, jnp.minimum(gap_bottom, gap_top), jnp.inf)
+    return force, dissipated, injected, jnp.sum(energy_bottom + energy_top), gaps
+
+
+def interactions(pos, vel, active, diameter, mass, params: Params, t) -> Interactions:
+    """Every force on every disk at one instant (see the module docstring for the laws)."""
+    act = active.astype(pos.dtype)
+    frames = frame_of(pos) if (params.ablation == "frame-difference" and not params.flat) else None
+    f_pair, diss_pair, e_pair, n_contacts, max_ratio, max_pair_power = all_pairs(
+        pos, vel, active, diameter, mass, params, frames)
+    f_wall, diss_wall, injected, e_wall, wall_gap = wall_terms(pos, vel, active, diameter, mass, params, t)
+    f_gravity = -(params.gravity * mass * act)[..., None] * up_tangent(pos, params.flat)
+    e_gravity = jnp.sum(params.gravity * mass * act * height(pos, params.radius, params.flat))
+    return Interactions(
+        force=(f_pair + f_wall + f_gravity) * act[..., None],
+        dissipated_power=diss_pair + diss_wall,
+        injected_power=injected,
+        potential_energy=e_gravity + e_pair + e_wall,
+        n_contacts=n_contacts,
+        max_overlap_ratio=max_ratio,
+        min_wall_gap=wall_gap,
+        max_pair_power=max_pair_power,
+    )

@@ -1,0 +1,59 @@
+"""The one stepping interface every integrator implements (jax-md style: pure init/step functions).
+
+An :class:`Integrator` is a named triple of pure functions over an integrator-specific carry (a pytree):
+
+    carry = init(state, params, t)                      # from a State at time t
+    carry, info = step(carry, params, t, dt)            # advance t -> t + dt
+    state = to_state(carry, params)                     # back to a State (theta, phi, v_theta, v_phi)
+
+``info`` is a :class:`StepInfo`: the work done by the dissipative forces and by the driven wall during the
+step (integrated with the same quadrature the scheme uses for the forces, from the forces' own power, never
+inferred from the energy change) and the :class:`sphere_md.forces.Interactions` of the step's last force
+evaluation (used by the run-time guards).  The simulation loop treats all integrators alike.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import NamedTuple
+
+import jax.numpy as jnp
+
+from sphere_md.forces import Interactions
+
+
+class StepInfo(NamedTuple):
+    dissipated_work: jnp.ndarray
+    injected_work: jnp.ndarray
+    interactions: Interactions
+
+
+class Integrator(NamedTuple):
+    name: str
+    init: Callable
+    step: Callable
+    to_state: Callable
+
+
+_REGISTRY: dict[str, Callable[[], Integrator]] = {}
+
+
+def register(name: str):
+    """Register an integrator factory under ``name`` (the value of ``--integrator``)."""
+
+    def decorate(factory):
+        _REGISTRY[name] = factory
+        return factory
+
+    return decorate
+
+
+def available() -> tuple[str, ...]:
+    return tuple(sorted(_REGISTRY))
+
+
+def get_integrator(name: str) -> Integrator:
+    """The integrator called ``name``; raises ValueError naming the allowed choices."""
+    if name not in _REGISTRY:
+        raise ValueError(f"integrator must be one of {', '.join(available())}, got {name!r}")
+    return _REGISTRY[name]()

@@ -1,0 +1,134 @@
+"""Geodesic velocity Verlet on the sphere (Leimkuhler & Matthews 2016: kick, geodesic drift, kick).
+
+One step of length dt, on the embedding (unit normal n, tangent velocity v in R^3):
+
+    v_half  = v + (dt/2) a(n, v_est)
+    n', v_half' = rotate n and v_half together in their plane by the angle |v_half| dt / R
+                  (the exact geodesic; the rotation parallel-transports v_half), a_old' = a_old transported
+    v_pred  = v_half' + (dt/2) a_old'     (second-order velocity for the velocity-dependent forces)
+    a'      = F(n', v_pred) / m
+    v'      = v_half' + (dt/2) a'
+
+Symplectic and time reversible for the conservative part; second order with the dashpots because they see
+v_pred, not v_half.  The dissipated work of the step is the trapezoid (dt/2)(P(t) + P(t + dt)) of the
+dissipative forces' true power.  On the strip the drift is the straight line (x periodic).
+
+``ablation="no-connection"`` replaces the geodesic drift by the coordinate drift theta += theta' dt,
+phi += phi' dt that keeps the coordinate velocities (theta', phi') (and the coordinate acceleration):
+the classic mistake of dropping the Christoffel terms (physics.md section 3).
+"""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+
+from sphere_md._pytree import dataclass
+from sphere_md.forces import interactions
+from sphere_md.integrators.base import Integrator, StepInfo, register
+from sphere_md.params import Params
+from sphere_md.space import angles_of, frame_of, from_embedded, safe_norm, spherical_frame, to_embedded
+from sphere_md.state import State
+
+
+@dataclass
+class VerletCarry:
+    pos: jnp.ndarray
+    vel: jnp.ndarray
+    accel: jnp.ndarray
+    dissipated_power: jnp.ndarray
+    injected_power: jnp.ndarray
+    active: jnp.ndarray
+    diameter: jnp.ndarray
+    mass: jnp.ndarray
+
+
+def geodesic_drift(n, v, a, radius, dt):
+    """Move n along the great circle of its velocity for a time dt; transport v and a with it.
+
+    n(t) = n cos(w t) + v_hat sin(w t) with w = |v| / R, v(t) = |v| (v_hat cos(w t) - n sin(w t)); a tangent
+    vector a splits into (a . v_hat) v_hat, which turns with the geodesic, and the rest, which is constant.
+    n is renormalised and v, a re-projected on the tangent plane (only round-off is removed).
+    """
+    speed = safe_norm(v)
+    direction = v * jnp.where(speed > 0, 1.0 / jnp.where(speed > 0, speed, 1.0), 0.0)[..., None]
+    angle = (speed * dt / radius)[..., None]
+    cos_a, sin_a = jnp.cos(angle), jnp.sin(angle)
+    new_direction = direction * cos_a - n * sin_a
+    n_new = n * cos_a + direction * sin_a
+    n_new = n_new / jnp.linalg.norm(n_new, axis=-1, keepdims=True)
+    v_new = speed[..., None] * new_direction
+    a_along = jnp.sum(a * direction, -1, keepdims=True)
+    a_new = a + a_along * (new_direction - direction)
+
+    def project(x):
+        return x - jnp.sum(x * n_new, -1, keepdims=True) * n_new
+
+    return n_new, project(v_new), project(a_new)
+
+
+def coordinate_drift(n, v, a, radius, dt):
+    """The no-connection ablation: theta, phi advance with constant coordinate velocities (theta', phi').
+
+    The physical components are rebuilt at the new point from the kept coordinate rates:
+    v_theta' = R theta', v_phi' = R sin(theta_new) phi' (likewise the acceleration), so |v| changes.
+    """
+    theta, phi = angles_of(n)
+    e_theta, e_phi = frame_of(n)
+    sin_theta = jnp.sin(theta)
+    theta_rate = jnp.sum(v * e_theta, -1) / radius
+    phi_rate = jnp.sum(v * e_phi, -1) / (radius * sin_theta)
+    theta_acc = jnp.sum(a * e_theta, -1) / radius
+    phi_acc = jnp.sum(a * e_phi, -1) / (radius * sin_theta)
+    theta_new = theta + theta_rate * dt
+    phi_new = phi + phi_rate * dt
+    n_new, e_theta_new, e_phi_new = spherical_frame(theta_new, phi_new)
+    sin_new = jnp.sin(theta_new)
+    v_new = (radius * theta_rate)[..., None] * e_theta_new + (radius * sin_new * phi_rate)[..., None] * e_phi_new
+    a_new = (radius * theta_acc)[..., None] * e_theta_new + (radius * sin_new * phi_acc)[..., None] * e_phi_new
+    return n_new, v_new, a_new
+
+
+def _evaluate(pos, vel, carry, params, t):
+    return interactions(pos, vel, carry.active, carry.diameter, carry.mass, params, t)
+
+
+def init(state: State, params: Params, t=0.0) -> VerletCarry:
+    pos, vel = to_embedded(state.theta, state.phi, state.v_theta, state.v_phi, params.radius, params.flat)
+    carry = VerletCarry(pos, vel, jnp.zeros_like(vel), jnp.zeros((), pos.dtype), jnp.zeros((), pos.dtype),
+                        state.active, state.diameter, state.mass)
+    inter = _evaluate(pos, vel, carry, params, t)
+    return VerletCarry(pos, vel, inter.force / state.mass[..., None], inter.dissipated_power,
+                       inter.injected_power, state.active, state.diameter, state.mass)
+
+
+def step(carry: VerletCarry, params: Params, t, dt):
+    v_half = carry.vel + 0.5 * dt * carry.accel
+    if params.flat:
+        period = 2 * jnp.pi * params.radius
+        pos = carry.pos + dt * v_half
+        pos = pos.at[..., 0].set(jnp.mod(pos[..., 0], period))
+        accel_old = carry.accel
+    elif params.ablation == "no-connection":
+        pos, v_half, accel_old = coordinate_drift(carry.pos, v_half, carry.accel, params.radius, dt)
+    else:
+        pos, v_half, accel_old = geodesic_drift(carry.pos, v_half, carry.accel, params.radius, dt)
+    v_pred = v_half + 0.5 * dt * accel_old
+    inter = _evaluate(pos, v_pred, carry, params, t + dt)
+    accel = inter.force / carry.mass[..., None]
+    vel = v_half + 0.5 * dt * accel
+    info = StepInfo(0.5 * dt * (carry.dissipated_power + inter.dissipated_power),
+                    0.5 * dt * (carry.injected_power + inter.injected_power), inter)
+    new = VerletCarry(pos, vel, accel, inter.dissipated_power, inter.injected_power,
+                      carry.active, carry.diameter, carry.mass)
+    return new, info
+
+
+def to_state(carry: VerletCarry, params: Params) -> State:
+    theta, phi, v_theta, v_phi = from_embedded(carry.pos, carry.vel, params.radius, params.flat)
+    return State(theta, phi, v_theta, v_phi, carry.active, carry.diameter, carry.mass)
+
+
+@register("verlet")
+def velocity_verlet() -> Integrator:
+    """The geodesic velocity Verlet integrator (the default)."""
+    return Integrator("verlet", init, step, to_state)

@@ -1,0 +1,173 @@
+"""netCDF files in the contract.md layout: results -> xarray, atomic writes, reading states back.
+
+Every file is written to a temporary name in the target folder, flushed and fsynced, then renamed over the
+target, so a reader never sees a half-written file and an interrupted write leaves the old file intact.
+netCDF attributes cannot hold booleans or None: flags are stored as 0/1 and an absent choice as "none".
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import tempfile
+from importlib import metadata
+
+import numpy as np
+import xarray as xr
+
+from sphere_md._version import __version__
+from sphere_md.state import State, make_state
+
+FORMAT_NAME = "sphere_md"
+SERIES_ATTRS = {
+    "kinetic_energy": ("m g d", "sum of m v^2 / 2 over the disks (translation)"),
+    "potential_energy": ("m g d", "gravity + elastic contact + elastic wall energy"),
+    "total_energy": ("m g d", "kinetic + potential"),
+    "dissipated_energy": ("m g d", "work removed by all dissipative forces since t = 0"),
+    "injected_energy": ("m g d", "work done by the driven wall since t = 0"),
+    "n_contacts": ("1", "number of disk-disk contacts"),
+    "angular_momentum_z": ("m d sqrt(g d)", "L_z = sum m (x v)_z (on the strip: P_x)"),
+    "kinetic_energy_rotation": ("m g d", "L_z^2 / (2 sum m rho^2): KE of the rigid rotation about z"),
+    "max_pair_dissipative_power": ("m g sqrt(g d)", "max over pairs of the power of the pair's dissipative "
+                                   "forces at the record (> 0: a law that is not purely dissipative)"),
+}
+
+
+def library_versions() -> dict:
+    """Versions stored in every file: sphere_md, jax, jaxlib, jax-md (read without importing jax-md)."""
+    out = {"sphere_md_version": __version__}
+    for dist, key in (("jax", "jax_version"), ("jaxlib", "jaxlib_version"), ("jax-md", "jax_md_version")):
+        try:
+            out[key] = metadata.version(dist)
+        except metadata.PackageNotFoundError:
+            out[key] = "none"
+    return out
+
+
+def attr_value(value):
+    """A value netCDF can store as an attribute: bool -> 0/1, None -> "none", numpy scalars -> Python."""
+    if value is None:
+        return "none"
+    if isinstance(value, bool | np.bool_):
+        return int(value)
+    if isinstance(value, np.generic):
+        return value.item()
+    if hasattr(value, "shape") and getattr(value, "shape", None) == ():
+        return np.asarray(value).item()
+    return value
+
+
+def params_attrs(params) -> dict:
+    """The model options of contract.md as attributes (latitude in degrees)."""
+    return {
+        "radius": float(params.radius),
+        "latitude": math.degrees(float(params.latitude)),
+        "k_n": float(params.k_n),
+        "gamma_n": float(params.gamma_n),
+        "gamma_s": float(params.gamma_s),
+        "mu": float(params.mu),
+        "wall_restitution": float(params.wall_restitution),
+        "gravity": float(params.gravity),
+        "drive_amplitude": float(params.drive_amplitude),
+        "drive_frequency": float(params.drive_frequency),
+        "flat": int(params.flat),
+        "clamp_normal": int(params.clamp_normal),
+        "contact_law": params.contact_law,
+        "ablation": params.ablation,
+    }
+
+
+def to_xarray(result, attrs: dict | None = None) -> xr.Dataset:
+    """A :class:`sphere_md.simulation.SimulationResult` as an xarray Dataset in the contract.md layout.
+
+    Series over ``time``; the final state over ``particle`` (theta, phi, v_theta, v_phi, plus ``active``,
+    ``diameter`` and ``mass``); with a trajectory, ``trajectory_theta``/``trajectory_phi`` over
+    (time, particle).  Attributes: every model and run option, versions, and ``status``.
+    """
+    series = result.series
+    data = {}
+    for name in ("kinetic_energy", "potential_energy", "total_energy", "dissipated_energy", "n_contacts",
+                 "angular_momentum_z", "kinetic_energy_rotation", "injected_energy"):
+        data[name] = ("time", np.asarray(series[name]))
+    if "max_pair_power" in series:
+        data["max_pair_dissipative_power"] = ("time", np.asarray(series["max_pair_power"]))
+    state = result.final_state
+    for name in ("theta", "phi", "v_theta", "v_phi", "diameter", "mass"):
+        data[name] = ("particle", np.asarray(getattr(state, name)))
+    data["active"] = ("particle", np.asarray(state.active).astype(np.int8))
+    if "trajectory_theta" in series:
+        data["trajectory_theta"] = (("time", "particle"), np.asarray(series["trajectory_theta"]))
+        data["trajectory_phi"] = (("time", "particle"), np.asarray(series["trajectory_phi"]))
+    ds = xr.Dataset(data, coords={"time": np.asarray(series["time"], dtype=np.float64)})
+    for name, (units, long_name) in SERIES_ATTRS.items():
+        if name in ds:
+            ds[name].attrs.update(units=units, long_name=long_name)
+    for name, units in (("theta", "rad"), ("phi", "rad"), ("v_theta", "sqrt(g d)"), ("v_phi", "sqrt(g d)")):
+        ds[name].attrs["units"] = units
+    ds.time.attrs["units"] = "sqrt(d / g)"
+    out = {"format": FORMAT_NAME, **params_attrs(result.params), **library_versions()}
+    out.update({k: v for k, v in result.options.items()})
+    out["n"] = int(np.sum(np.asarray(state.active)))
+    out["status"] = result.status
+    if attrs:
+        out.update(attrs)
+    ds.attrs = {k: attr_value(v) for k, v in out.items()}
+    return ds
+
+
+def write_netcdf(ds: xr.Dataset, path, encoding: dict | None = None):
+    """Write ``ds`` to ``path`` atomically (temporary file in the same folder, fsync, rename)."""
+    path = os.fspath(path)
+    folder = os.path.dirname(os.path.abspath(path))
+    fd, tmp = tempfile.mkstemp(prefix=".tmp-" + os.path.basename(path) + "-", suffix=".nc", dir=folder)
+    os.close(fd)
+    try:
+        ds.to_netcdf(tmp, engine="netcdf4", format="NETCDF4", encoding=encoding)
+        with open(tmp, "rb+") as handle:
+            os.fsync(handle.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+class FileFormatError(ValueError):
+    """A file that is not a (complete) sphere_md file."""
+
+
+def open_sphere_md(path) -> xr.Dataset:
+    """Open a file this tool wrote, loaded into memory; FileFormatError for a missing, foreign or truncated file."""
+    path = os.fspath(path)
+    if not os.path.exists(path):
+        raise FileFormatError(f"file {path!r} does not exist")
+    try:
+        with xr.open_dataset(path, engine="netcdf4") as ds:
+            ds = ds.load()
+    except Exception as exc:  # netCDF4 raises OSError / RuntimeError / ValueError for damaged files
+        raise FileFormatError(f"{path!r} is not a readable netCDF file ({type(exc).__name__}: {exc})") from None
+    if ds.attrs.get("format") != FORMAT_NAME:
+        raise FileFormatError(f"{path!r} was not written by sphere_md (no format = \"{FORMAT_NAME}\" attribute)")
+    return ds
+
+
+def read_final_state(path, dtype=None) -> tuple[State, dict]:
+    """The final State stored in a ``run`` file and its attributes (for ``--init``)."""
+    ds = open_sphere_md(path)
+    missing = [v for v in ("theta", "phi", "v_theta", "v_phi") if v not in ds]
+    if missing:
+        raise FileFormatError(f"{os.fspath(path)!r} holds no final state (missing {', '.join(missing)})")
+    if "particle" not in ds.dims or any(ds[v].dims != ("particle",) for v in ("theta", "phi", "v_theta", "v_phi")):
+        raise FileFormatError(f"{os.fspath(path)!r} is not a single-run file (its state is not over 'particle')")
+    active = ds["active"].values.astype(bool) if "active" in ds else None
+    values = [ds[v].values for v in ("theta", "phi", "v_theta", "v_phi")]
+    if not all(np.all(np.isfinite(v)) for v in values):
+        raise FileFormatError(f"{os.fspath(path)!r} holds a non-finite state (a failed run?)")
+    state = make_state(*values, active=active,
+                       diameter=ds["diameter"].values if "diameter" in ds else None,
+                       mass=ds["mass"].values if "mass" in ds else None, dtype=dtype)
+    if active is not None and not active.all():
+        keep = np.flatnonzero(active)
+        state = State(*(getattr(state, f)[keep] for f in ("theta", "phi", "v_theta", "v_phi", "active",
+                                                           "diameter", "mass")))
+    return state, dict(ds.attrs)

@@ -1,0 +1,171 @@
+"""Model parameters as a pytree of traced values, and the contact time scales they imply.
+
+Units are the paper's: disk mass m = 1, gravity g = 1, disk diameter d = 1, time in sqrt(d/g).
+
+Every physical number a user may differentiate (k_n, gamma_n, gamma_s, mu, wall_restitution, radius, ...)
+is a pytree *leaf*, so ``jax.grad`` / ``jax.vmap`` see it and one compilation serves any value.  The model
+*choices* (flat strip or sphere, clamped normal force, contact law, ablation) change the program itself and
+are static fields (pytree aux data): two Params that differ only in leaves share one compiled function.
+"""
+
+from __future__ import annotations
+
+import math
+
+import jax.numpy as jnp
+
+from sphere_md._pytree import dataclass, static_field
+
+CONTACT_LAWS = ("linear", "hertz")
+ABLATIONS = ("none", "no-connection", "frame-difference")
+
+
+@dataclass
+class Params:
+    """Physical parameters of the disks-on-a-sphere model (physics.md sections 1-2).
+
+    Leaves (traced, differentiable):
+      radius            sphere radius R [d]; for ``flat`` the strip has length 2 pi R along the band
+      latitude          the parallels sit at latitudes +latitude and -latitude [radians]
+      k_n               normal spring constant K_n [m g / d]
+      gamma_n           normal damping gamma_n [sqrt(g/d)]; dashpot force m_e gamma_n ds/dt
+      gamma_s           shear damping gamma_s [sqrt(g/d)]; shear force min(m_e gamma_s |v_s|, mu |F_n|)
+      mu                Coulomb cap of the shear force [-]
+      wall_restitution  restitution of a head-on impact on a parallel [-], in (0, 1]
+      gravity           g along -z [g]
+      drive_amplitude   amplitude A of the bottom parallel's vibration [d] (0 = undriven)
+      drive_frequency   its frequency f [sqrt(g/d)]
+
+    Static (part of the compiled program):
+      flat          the R -> infinity limit: a strip periodic along the band, same width 2 R latitude
+      clamp_normal  clamp the normal force at zero (no dashpot pull), as most DEM codes do
+      contact_law   "linear" (the paper's simplified Hertz, force K_n delta) or "hertz" (K_n delta^(3/2))
+      ablation      "none", or one of the two classic mistakes of physics.md section 3 (science only)
+    """
+
+    radius: jnp.ndarray = 10.0
+    latitude: jnp.ndarray = math.radians(45.0)
+    k_n: jnp.ndarray = 2000.0
+    gamma_n: jnp.ndarray = 25.0
+    gamma_s: jnp.ndarray = 25.0
+    mu: jnp.ndarray = 0.45
+    wall_restitution: jnp.ndarray = 0.75
+    gravity: jnp.ndarray = 1.0
+    drive_amplitude: jnp.ndarray = 0.0
+    drive_frequency: jnp.ndarray = 0.0
+    flat: bool = static_field(default=False)
+    clamp_normal: bool = static_field(default=False)
+    contact_law: str = static_field(default="linear")
+    ablation: str = static_field(default="none")
+
+    def replace(self, **changes) -> Params:
+        import dataclasses
+
+        return dataclasses.replace(self, **changes)
+
+    def astype(self, dtype) -> Params:
+        """The same parameters with every leaf a scalar array of ``dtype``."""
+        import dataclasses
+
+        leaves = {f.name: jnp.asarray(getattr(self, f.name), dtype) for f in dataclasses.fields(self)
+                  if f.name in LEAF_NAMES}
+        return dataclasses.replace(self, **leaves)
+
+
+LEAF_NAMES = ("radius", "latitude", "k_n", "gamma_n", "gamma_s", "mu", "wall_restitution", "gravity",
+              "drive_amplitude", "drive_frequency")
+
+
+def theta_bounds(params: Params):
+    """Polar angles of the top and bottom parallels: theta_top = pi/2 - L, theta_bot = pi/2 + L [rad]."""
+    return jnp.pi / 2 - params.latitude, jnp.pi / 2 + params.latitude
+
+
+def band_width(params: Params):
+    """Arc length between the two parallels, 2 R L [d]."""
+    return 2.0 * params.radius * params.latitude
+
+
+def band_area(params: Params):
+    """Area of the band: the spherical zone 4 pi R^2 sin(L); on the strip 2 pi R * 2 R L [d^2]."""
+    if params.flat:
+        return 2.0 * jnp.pi * params.radius * band_width(params)
+    return 4.0 * jnp.pi * params.radius**2 * jnp.sin(params.latitude)
+
+
+def _damped_oscillator_time(omega0_sq, beta):
+    """Contact duration of delta'' + 2 beta delta' + omega0^2 delta = 0: pi / sqrt(omega0^2 - beta^2).
+
+    Overdamped (beta >= omega0): the time-step rule uses min(pi / omega0, 1 / beta) (physics.md section 4).
+    """
+    under = omega0_sq > beta**2
+    omega = jnp.sqrt(jnp.where(under, omega0_sq - beta**2, 1.0))
+    return jnp.where(under, jnp.pi / omega, jnp.minimum(jnp.pi / jnp.sqrt(omega0_sq), 1.0 / jnp.maximum(beta, 1e-30)))
+
+
+def pair_contact_time(params: Params, mass=1.0):
+    """Disk-disk contact time t_c = pi / sqrt(omega0^2 - beta^2) with m_eff = m/2 [sqrt(d/g)].
+
+    omega0^2 = K_n / m_eff and beta = m gamma_n / (2 m_eff) = gamma_n (the dashpot uses m_e = m).
+    With the paper's numbers t_c = 0.054.
+    """
+    m_eff = mass / 2.0
+    return _damped_oscillator_time(params.k_n / m_eff, mass * params.gamma_n / (2 * m_eff))
+
+
+def pair_restitution(params: Params, mass=1.0):
+    """Analytic restitution of a head-on disk-disk impact, e = exp(-beta t_c) (unclamped law); 0.26 for the paper."""
+    m_eff = mass / 2.0
+    beta = mass * params.gamma_n / (2 * m_eff)
+    return jnp.exp(-beta * pair_contact_time(params, mass))
+
+
+def wall_damping(params: Params):
+    """Wall dashpot gamma_w [sqrt(g/d)] whose head-on impact (m_eff = m) has restitution ``wall_restitution``.
+
+    Unclamped law: e = exp(-beta t_c) with beta = gamma_w / 2, omega0 = sqrt(K_n / m), so
+    beta = -ln(e) omega0 / sqrt(pi^2 + ln(e)^2).
+    Clamped law (contact ends when the force, not the overlap, reaches zero; Schwager & Poeschel 2007):
+    e = exp(-beta t*) with omega t* = pi - atan(2 beta omega / (omega^2 - beta^2)) (taken on the correct
+    branch), solved for beta by Newton iterations on log e, differentiable through the fixed point.
+    """
+    omega0 = jnp.sqrt(params.k_n)
+    log_e = jnp.log(params.wall_restitution)
+    beta_unclamped = -log_e * omega0 / jnp.sqrt(jnp.pi**2 + log_e**2)
+    if not params.clamp_normal:
+        return 2.0 * beta_unclamped
+    return 2.0 * _clamped_beta(omega0, log_e, beta_unclamped)
+
+
+def clamped_log_restitution(beta, omega0):
+    """log e of the clamped linear dashpot (m_eff = 1), underdamped: -beta t* + log(velocity ratio).
+
+    delta(t) = (v0/omega) e^{-beta t} sin(omega t); the force omega0^2 delta + 2 beta delta' vanishes at
+    omega t* = pi - atan2(2 beta omega, omega^2 - beta^2); e = -delta'(t*) / v0.
+    """
+    omega = jnp.sqrt(omega0**2 - beta**2)
+    phase = jnp.pi - jnp.arctan2(2 * beta * omega, omega**2 - beta**2)
+    t_star = phase / omega
+    ratio = -(jnp.cos(phase) - beta / omega * jnp.sin(phase))
+    return -beta * t_star + jnp.log(ratio)
+
+
+def _clamped_beta(omega0, log_e, beta0):
+    import jax
+
+    def body(_, beta):
+        f = lambda b: clamped_log_restitution(b, omega0) - log_e  # noqa: E731
+        value, slope = jax.jvp(f, (beta,), (jnp.ones_like(beta),))
+        return jnp.clip(beta - value / slope, 1e-12, 0.99 * omega0)
+
+    return jax.lax.fori_loop(0, 30, body, jnp.asarray(beta0, dtype=jnp.result_type(beta0)))
+
+
+def wall_contact_time(params: Params):
+    """Head-on wall contact time with m_eff = m [sqrt(d/g)]."""
+    return _damped_oscillator_time(params.k_n, wall_damping(params) / 2.0)
+
+
+def contact_time(params: Params):
+    """The shortest contact time of the model, min(pair, wall): the time-step rule dt <= t_c / 10 uses it."""
+    return jnp.minimum(pair_contact_time(params), wall_contact_time(params))

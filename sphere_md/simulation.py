@@ -1,0 +1,254 @@
+"""Time integration as one compiled program: ``lax.scan`` over records, each a ``lax.scan`` over steps.
+
+:func:`simulate` is the Python entry point.  It runs the compiled :func:`advance` in chunks (so a long run can
+report progress and be checkpointed between chunks) and returns a :class:`SimulationResult` holding the
+recorded series (contract.md names), the final State and the run's status.
+
+Run-time guards, cheap enough to leave on, are evaluated every step inside the scan: a non-finite position
+or velocity, an overlap deeper than half a diameter, a disk centre outside the band.  The first fault freezes
+the carry (later steps keep the pre-fault state), and the host keeps every record up to the fault and marks
+the run ``failed: <why> at step <k> (disk <i>)``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+from collections.abc import Callable
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from sphere_md._pytree import dataclass
+from sphere_md.forces import interactions
+from sphere_md.integrators import get_integrator
+from sphere_md.observables import angular_momentum_z, kinetic_energy, kinetic_energy_rotation
+from sphere_md.params import Params
+from sphere_md.state import State
+
+SERIES = ("kinetic_energy", "potential_energy", "total_energy", "dissipated_energy", "n_contacts",
+          "angular_momentum_z", "kinetic_energy_rotation", "injected_energy")
+
+FAULTS = {
+    1: "non-finite position or velocity",
+    2: "overlap deeper than half a diameter",
+    3: "a disk centre left the band",
+}
+
+
+@dataclass
+class KahanSum:
+    """A compensated running sum (Kahan): total and the low-order bits lost so far."""
+
+    total: jnp.ndarray
+    compensation: jnp.ndarray
+
+    def add(self, x) -> KahanSum:
+        y = x - self.compensation
+        total = self.total + y
+        return KahanSum(total, (total - self.total) - y)
+
+
+@dataclass
+class SimCarry:
+    """Everything a run carries from step to step; saving it is an exact checkpoint."""
+
+    integrator: Any
+    step: jnp.ndarray
+    dissipated: KahanSum
+    injected: KahanSum
+    fault: jnp.ndarray
+    fault_step: jnp.ndarray
+    fault_disk: jnp.ndarray
+
+
+def initial_carry(state: State, params: Params, integrator: str, t0=0.0, step0=0) -> SimCarry:
+    """The carry at the start of a run (zero dissipated and injected work)."""
+    dtype = state.theta.dtype
+    zero = jnp.zeros((), dtype)
+    return SimCarry(get_integrator(integrator).init(state, params, jnp.asarray(t0, dtype)),
+                    jnp.asarray(step0, jnp.int64 if jax.config.jax_enable_x64 else jnp.int32),
+                    KahanSum(zero, zero), KahanSum(zero, zero),
+                    jnp.zeros((), jnp.int32), jnp.full((), -1, jnp.int32), jnp.full((), -1, jnp.int32))
+
+
+def observe(carry: SimCarry, params: Params, t, integrator: str, trajectory: bool = False) -> dict:
+    """The recorded quantities at the carry's current state (one extra force evaluation, per record)."""
+    state = get_integrator(integrator).to_state(carry.integrator, params)
+    pos_vel = _embedded(state, params)
+    inter = interactions(*pos_vel, state.active, state.diameter, state.mass, params, t)
+    ke = kinetic_energy(state)
+    record = {
+        "kinetic_energy": ke,
+        "potential_energy": inter.potential_energy,
+        "total_energy": ke + inter.potential_energy,
+        "dissipated_energy": carry.dissipated.total,
+        "injected_energy": carry.injected.total,
+        "n_contacts": inter.n_contacts,
+        "angular_momentum_z": angular_momentum_z(state, params),
+        "kinetic_energy_rotation": kinetic_energy_rotation(state, params),
+        "max_pair_power": inter.max_pair_power,
+    }
+    if trajectory:
+        record["trajectory_theta"] = state.theta
+        record["trajectory_phi"] = state.phi
+    return record
+
+
+def _embedded(state: State, params: Params):
+    from sphere_md.space import to_embedded
+
+    return to_embedded(state.theta, state.phi, state.v_theta, state.v_phi, params.radius, params.flat)
+
+
+def _guard(carry: SimCarry, new: SimCarry, info, integrator_state_leaves):
+    """Fault code (0 = fine) and disk index of the step just taken."""
+    inter = info.interactions
+    finite = jnp.all(jnp.stack([jnp.all(jnp.isfinite(x), axis=tuple(range(1, x.ndim)))
+                                for x in integrator_state_leaves]), axis=0)
+    deep = inter.max_overlap_ratio > 0.5
+    outside = inter.min_wall_gap < 0.0
+    code = jnp.where(~jnp.all(finite), 1, jnp.where(jnp.any(deep), 2, jnp.where(jnp.any(outside), 3, 0)))
+    disk = jnp.where(code == 1, jnp.argmin(finite), jnp.where(code == 2, jnp.argmax(deep), jnp.argmax(outside)))
+    return code.astype(jnp.int32), disk.astype(jnp.int32)
+
+
+def _per_disk_leaves(tree, n):
+    return [x for x in jax.tree_util.tree_leaves(tree)
+            if x.ndim >= 1 and x.shape[0] == n and jnp.issubdtype(x.dtype, jnp.floating)]
+
+
+@functools.partial(jax.jit, static_argnames=("integrator", "n_records", "record_every", "trajectory", "guards"))
+def advance(carry: SimCarry, params: Params, dt, t_start, *, integrator: str, n_records: int,
+            record_every: int, trajectory: bool = False, guards: bool = True):
+    """Advance ``n_records * record_every`` steps from ``carry``; return the new carry and the records.
+
+    Time is t_start + step * dt with the global step counter in the carry, so chunks compose exactly.
+    """
+    integ = get_integrator(integrator)
+
+    def one_step(c: SimCarry, _):
+        t = t_start + c.step * dt
+        icarry, info = integ.step(c.integrator, params, t, dt)
+        new = SimCarry(icarry, c.step + 1, c.dissipated.add(info.dissipated_work), c.injected.add(info.injected_work),
+                       c.fault, c.fault_step, c.fault_disk)
+        if guards:
+            leaves = _per_disk_leaves(icarry, info.interactions.force.shape[0])
+            code, disk = _guard(c, new, info, leaves)
+            first = (c.fault == 0) & (code > 0)
+            new = dataclasses.replace(
+                new,
+                fault=jnp.where(first, code, c.fault),
+                fault_step=jnp.where(first, (c.step + 1).astype(jnp.int32), c.fault_step),
+                fault_disk=jnp.where(first, disk, c.fault_disk))
+            frozen = new.fault > 0
+            # Keep the last good state once faulted (the record then shows it, the host cuts it off).
+            new = dataclasses.replace(
+                new,
+                integrator=jax.tree_util.tree_map(lambda a, b: jnp.where(frozen, a, b), c.integrator, new.integrator),
+                step=jnp.where(frozen, c.step, new.step),
+                dissipated=jax.tree_util.tree_map(lambda a, b: jnp.where(frozen, a, b), c.dissipated, new.dissipated),
+                injected=jax.tree_util.tree_map(lambda a, b: jnp.where(frozen, a, b), c.injected, new.injected))
+        return new, None
+
+    def one_record(c: SimCarry, _):
+        c, _ = jax.lax.scan(one_step, c, None, length=record_every)
+        return c, observe(c, params, t_start + c.step * dt, integrator, trajectory)
+
+    return jax.lax.scan(one_record, carry, None, length=n_records)
+
+
+@functools.partial(jax.jit, static_argnames=("integrator", "trajectory"))
+def _observe_jit(carry, params, t, integrator, trajectory):
+    return observe(carry, params, t, integrator, trajectory)
+
+
+@dataclasses.dataclass
+class SimulationResult:
+    """What a run returns: the series (numpy, by contract.md name), the final State, and the status.
+
+    ``series['time']`` holds the record times; the other entries of ``series`` are the SERIES names (and,
+    with ``trajectory=True``, ``trajectory_theta``/``trajectory_phi`` of shape (time, particle)).
+    ``status`` is "complete", "running" (a checkpoint), or "failed: <why>".  ``carry`` is the exact
+    checkpoint from which :func:`simulate` can continue.
+    """
+
+    series: dict
+    final_state: State
+    status: str
+    params: Params
+    options: dict
+    carry: SimCarry | None = None
+    fault: dict | None = None
+
+
+def choose_chunk(n_records: int, target: int) -> int:
+    """The largest divisor of n_records not above target, so every chunk has one shape (one compilation)."""
+    target = max(1, min(target, n_records))
+    for size in range(target, 0, -1):
+        if n_records % size == 0:
+            return size
+    return 1
+
+
+def simulate(params: Params, state: State, *, steps: int = 10000, dt: float = 1e-3, record_every: int = 100,
+             integrator: str = "verlet", t0: float = 0.0, trajectory: bool = False, guards: bool = True,
+             chunk_steps: int = 20000, callback: Callable[[SimulationResult], Any] | None = None,
+             carry: SimCarry | None = None, previous: dict | None = None) -> SimulationResult:
+    """Integrate ``state`` for ``steps`` steps of ``dt``, recording every ``record_every`` steps.
+
+    Records at t0 and after every ``record_every`` steps: kinetic, potential (gravity + contact + wall),
+    total energy, the cumulative dissipated and injected work, contact count, L_z and its rigid-rotation KE.
+    The run goes in chunks of about ``chunk_steps`` steps (one compiled function for all of them);
+    ``callback(result_so_far)`` is called after each chunk (progress, checkpoints).  To continue a run pass
+    the checkpoint ``carry`` and the ``previous`` series of the result it came from.
+    ``params`` and ``state`` should share one float dtype (float32 by default, float64 with jax x64).
+    """
+    if steps % record_every:
+        raise ValueError(f"steps ({steps}) must be a multiple of record_every ({record_every})")
+    dtype = state.theta.dtype
+    given_params = params
+    params = params.astype(dtype)
+    n_records = steps // record_every
+    options = dict(steps=steps, dt=dt, record_every=record_every, integrator=integrator, t0=t0)
+    if carry is None:
+        carry = initial_carry(state, params, integrator, t0)
+        first = jax.device_get(_observe_jit(carry, params, jnp.asarray(t0, dtype), integrator, trajectory))
+        series = {k: [np.asarray(v)[None]] for k, v in first.items()}
+        series["time"] = [np.array([t0])]
+    else:
+        series = {k: [np.asarray(v)] for k, v in previous.items()}
+    done_records = int(carry.step) // record_every
+    chunk = choose_chunk(n_records, max(1, chunk_steps // record_every))
+    dt_arr, t0_arr = jnp.asarray(dt, dtype), jnp.asarray(t0, dtype)
+    status = "complete"
+    fault = None
+    while done_records < n_records:
+        carry, records = advance(carry, params, dt_arr, t0_arr, integrator=integrator, n_records=chunk,
+                                 record_every=record_every, trajectory=trajectory, guards=guards)
+        records = jax.device_get(records)
+        steps_of_records = (done_records + 1 + np.arange(chunk)) * record_every
+        fault_code = int(carry.fault)
+        keep = chunk
+        if fault_code:
+            keep = int(np.sum(steps_of_records < int(carry.fault_step)))
+        for k, v in records.items():
+            series[k].append(np.asarray(v)[:keep])
+        series["time"].append(t0 + steps_of_records[:keep] * dt)
+        done_records += chunk
+        if fault_code:
+            fault = dict(code=fault_code, step=int(carry.fault_step), disk=int(carry.fault_disk),
+                         reason=FAULTS[fault_code])
+            status = f"failed: {FAULTS[fault_code]} at step {fault['step']} (disk {fault['disk']})"
+            break
+        if callback is not None and done_records < n_records:
+            callback(_result(series, carry, params, given_params, integrator, "running", options, None))
+    return _result(series, carry, params, given_params, integrator, status, options, fault)
+
+
+def _result(series, carry, params, given_params, integrator, status, options, fault) -> SimulationResult:
+    joined = {k: np.concatenate(v) for k, v in series.items()}
+    final = jax.device_get(get_integrator(integrator).to_state(carry.integrator, params))
+    return SimulationResult(joined, final, status, given_params, dict(options), carry, fault)

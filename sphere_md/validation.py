@@ -1,0 +1,157 @@
+"""One validation layer for parameters, geometry and run options, shared by the Python API and the CLI.
+
+Two kinds of checks:
+* validity (never bypassed): type, finiteness and range of every value, and geometry that makes sense
+  (a band at least one diameter wide, a disk smaller than half a great circle, room between the band and the
+  poles);
+* accuracy (bypassed by ``force=True`` / ``--force``, with a warning): dt <= t_c / 10 for the actual K_n,
+  gamma_n and masses, and the placement's area-fraction limit.
+Every failure raises :class:`InputError` with one sentence naming the value and the allowed range.
+"""
+
+from __future__ import annotations
+
+import math
+import warnings
+from numbers import Integral, Real
+
+from sphere_md.params import ABLATIONS, CONTACT_LAWS, Params
+
+
+class InputError(ValueError):
+    """Bad input: the message names the value and what would be right."""
+
+
+def _number(name, value):
+    if isinstance(value, bool) or not isinstance(value, Real | Integral) and not hasattr(value, "__float__"):
+        raise InputError(f"{name} must be a number, got {value!r}")
+    try:
+        x = float(value)
+    except (TypeError, ValueError):
+        raise InputError(f"{name} must be a number, got {value!r}") from None
+    if not math.isfinite(x):
+        raise InputError(f"{name} must be finite, got {x}")
+    return x
+
+
+def check_range(name, value, low=None, high=None, low_open=False, high_open=False):
+    """``value`` as a float, checked to be finite and within the (half-)open or closed interval given."""
+    x = _number(name, value)
+    bad_low = low is not None and (x <= low if low_open else x < low)
+    bad_high = high is not None and (x >= high if high_open else x > high)
+    if bad_low or bad_high:
+        left = "-inf" if low is None else f"{low:g}"
+        right = "inf" if high is None else f"{high:g}"
+        opening = "(" if low_open or low is None else "["
+        closing = ")" if high_open or high is None else "]"
+        interval = f"{opening}{left}, {right}{closing}"
+        raise InputError(f"{name} must be in {interval}, got {x:g}")
+    return x
+
+
+def check_int(name, value, low=None, high=None):
+    """``value`` as an int within [low, high]."""
+    if isinstance(value, bool):
+        raise InputError(f"{name} must be an integer, got {value!r}")
+    try:
+        as_float = float(value)
+    except (TypeError, ValueError):
+        raise InputError(f"{name} must be an integer, got {value!r}") from None
+    if not math.isfinite(as_float) or as_float != int(as_float):
+        raise InputError(f"{name} must be an integer, got {value!r}")
+    i = int(as_float)
+    if (low is not None and i < low) or (high is not None and i > high):
+        raise InputError(f"{name} must be an integer in [{low if low is not None else '-inf'}, "
+                         f"{high if high is not None else 'inf'}], got {i}")
+    return i
+
+
+def validate_params(params: Params) -> Params:
+    """Check every field of ``params`` (validity only); returns it unchanged."""
+    radius = check_range("radius", params.radius, 0.0, None, low_open=True)
+    lat_deg = math.degrees(_number("latitude", params.latitude))
+    check_range("latitude (degrees)", lat_deg, 0.0, 90.0, low_open=True, high_open=True)
+    check_range("k_n", params.k_n, 0.0, None, low_open=True)
+    check_range("gamma_n", params.gamma_n, 0.0)
+    check_range("gamma_s", params.gamma_s, 0.0)
+    check_range("mu", params.mu, 0.0)
+    low_e = 0.05 if params.clamp_normal else 0.0
+    check_range("wall_restitution", params.wall_restitution, low_e, 1.0, low_open=not params.clamp_normal)
+    check_range("gravity", params.gravity)
+    check_range("drive_amplitude", params.drive_amplitude, 0.0)
+    check_range("drive_frequency", params.drive_frequency, 0.0)
+    if params.contact_law not in CONTACT_LAWS:
+        raise InputError(f"contact_law must be one of {', '.join(CONTACT_LAWS)}, got {params.contact_law!r}")
+    if params.ablation not in ABLATIONS:
+        raise InputError(f"ablation must be one of {', '.join(ABLATIONS)}, got {params.ablation!r}")
+    lat = math.radians(lat_deg)
+    width = 2 * radius * lat
+    if width < 1.0:
+        raise InputError(f"the band must be at least one disk diameter wide: 2 R latitude = {width:.4g} d "
+                         f"(radius {radius:g}, latitude {lat_deg:g} deg); widen it")
+    if not params.flat:
+        if radius <= 1.0 / math.pi:
+            raise InputError(f"radius must exceed d / pi = {1 / math.pi:.4f} so a disk is smaller than half a "
+                             f"great circle, got {radius:g}")
+        pole_gap = radius * (math.pi / 2 - lat)
+        if pole_gap < 1.0:
+            raise InputError(f"latitude {lat_deg:g} deg leaves {pole_gap:.3g} d between the parallels and the poles "
+                             f"at radius {radius:g}; it must leave at least one diameter (latitude <= "
+                             f"{math.degrees(math.pi / 2 - 1 / radius):.3g} deg)")
+        if params.drive_amplitude and float(params.drive_amplitude) >= pole_gap:
+            raise InputError(f"drive_amplitude {float(params.drive_amplitude):g} must be below the gap to the pole "
+                             f"({pole_gap:.3g} d)")
+    return params
+
+
+def validate_run_options(steps, dt, record_every, n=None, speed=None):
+    """Check the run options; returns (steps, dt, record_every) as int, float, int."""
+    steps = check_int("steps", steps, 1)
+    record_every = check_int("record_every", record_every, 1)
+    if steps % record_every:
+        raise InputError(f"steps ({steps}) must be a multiple of record_every ({record_every})")
+    dt = check_range("dt", dt, 0.0, None, low_open=True)
+    if n is not None:
+        check_int("n", n, 1)
+    if speed is not None:
+        check_range("speed", speed, 0.0)
+    return steps, dt, record_every
+
+
+def check_time_step(params: Params, dt: float, force: bool = False):
+    """Accuracy check dt <= t_c / 10 (t_c the shortest contact time); t_c / 50 is advised."""
+    from sphere_md.params import contact_time
+
+    t_c = float(contact_time(params))
+    if dt > t_c / 10:
+        message = (f"dt = {dt:g} is above t_c / 10 = {t_c / 10:.3g} for the contact time t_c = {t_c:.3g} "
+                   f"(k_n = {float(params.k_n):g}, gamma_n = {float(params.gamma_n):g}); use dt <= {t_c / 50:.2g} "
+                   "(t_c / 50), or --force")
+        if not force:
+            raise InputError(message)
+        warnings.warn(message + " (forced)", stacklevel=2)
+    return t_c
+
+
+def check_packing(params: Params, n: int, force: bool = False, diameter: float = 1.0):
+    """Accuracy check: the placement's area-fraction limit (forced runs try anyway, with a warning)."""
+    from sphere_md.initial import MAX_AREA_FRACTION, area_fraction
+
+    fraction = area_fraction(params, n, diameter)
+    if fraction > MAX_AREA_FRACTION:
+        message = (f"n = {n} disks fill {fraction:.3f} of the band's area, above the placement limit "
+                   f"{MAX_AREA_FRACTION}: use n <= {int(MAX_AREA_FRACTION / fraction * n)} or a wider band")
+        if not force:
+            raise InputError(message)
+        warnings.warn(message + " (forced)", stacklevel=2)
+    return fraction
+
+
+def validate_all(params: Params, *, n: int, steps: int, dt: float, record_every: int, speed: float = 1.0,
+                 force: bool = False):
+    """Everything a run needs checked before it starts; returns (steps, dt, record_every)."""
+    validate_params(params)
+    steps, dt, record_every = validate_run_options(steps, dt, record_every, n, speed)
+    check_time_step(params, dt, force)
+    check_packing(params, n, force)
+    return steps, dt, record_every
