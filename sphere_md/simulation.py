@@ -120,12 +120,14 @@ def _per_disk_leaves(tree, n):
             if x.ndim >= 1 and x.shape[0] == n and jnp.issubdtype(x.dtype, jnp.floating)]
 
 
-@functools.partial(jax.jit, static_argnames=("integrator", "n_records", "record_every", "trajectory", "guards"))
-def advance(carry: SimCarry, params: Params, dt, t_start, *, integrator: str, n_records: int,
+def scan_records(carry: SimCarry, params: Params, dt, t_start, *, integrator: str, n_records: int,
             record_every: int, trajectory: bool = False, guards: bool = True):
     """Advance ``n_records * record_every`` steps from ``carry``; return the new carry and the records.
 
+    Pure and unjitted (differentiate it, vmap it, or jit it: :func:`advance` is its jitted form).
     Time is t_start + step * dt with the global step counter in the carry, so chunks compose exactly.
+    Records are dicts of the SERIES names (plus ``max_pair_power``, and the trajectory if asked), each with
+    a leading axis of length n_records.
     """
     integ = get_integrator(integrator)
 
@@ -158,6 +160,10 @@ def advance(carry: SimCarry, params: Params, dt, t_start, *, integrator: str, n_
         return c, observe(c, params, t_start + c.step * dt, integrator, trajectory)
 
     return jax.lax.scan(one_record, carry, None, length=n_records)
+
+
+advance = jax.jit(scan_records, static_argnames=("integrator", "n_records", "record_every", "trajectory", "guards"))
+advance.__doc__ = "Jitted :func:`scan_records` (one compilation per integrator, chunk length and record interval)."
 
 
 @functools.partial(jax.jit, static_argnames=("integrator", "trajectory"))
