@@ -1,0 +1,1 @@
+"""Studies behind ``sphere-md reproduce``: each module computes data (xarray) that sphere_md.plots draws."""
