@@ -17,7 +17,7 @@ class OneLineParser(argparse.ArgumentParser):
         self.exit(2, f"sphere-md: error: {message} (see sphere-md {self.prog.split()[-1]} --help)\n")
 
 
-SUBCOMMANDS = ("run", "info")
+SUBCOMMANDS = ("run", "sweep", "info")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -43,8 +43,16 @@ def main(argv=None) -> int:
     from sphere_md.io import FileFormatError
     from sphere_md.validation import InputError
 
+    import warnings
+
+    def one_line_warning(message, category, filename, lineno, file=None, line=None):
+        print(f"sphere-md: warning: {message}", file=sys.stderr)
+
     try:
-        return int(args.func(args) or 0)
+        with warnings.catch_warnings():
+            warnings.simplefilter("default")
+            warnings.showwarning = one_line_warning
+            return int(args.func(args) or 0)
     except (InputError, PlacementError, FileFormatError) as exc:
         print(f"sphere-md: error: {exc}", file=sys.stderr)
         return 2
