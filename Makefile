@@ -17,6 +17,12 @@ install: $(STAMP)
 run: $(STAMP)
 	$(BIN)/sphere-md run --out run.nc
 
+reproduce: $(STAMP)
+	$(BIN)/sphere-md reproduce --quick --out reproduce_out
+
+reproduce-full: $(STAMP)
+	$(BIN)/sphere-md reproduce --out reproduce_full
+
 test: $(STAMP)
 	$(BIN)/ruff check sphere_md tests experiments benchmarks
 	$(BIN)/python -m pytest -q
@@ -25,4 +31,4 @@ lint: $(STAMP)
 	$(BIN)/ruff check sphere_md tests experiments benchmarks
 
 clean:
-	rm -rf $(VENV) .pytest_cache .ruff_cache run.nc
+	rm -rf $(VENV) .pytest_cache .ruff_cache run.nc reproduce_out reproduce_full

@@ -110,29 +110,41 @@ def mean_and_stderr(values, axis):
     return mean, stderr
 
 
-def figure_ke_curves(time, curves: dict, path, *, title, legend_title, extra_panels=(),
-                     ylabel="total kinetic energy [m g d]"):
-    """Figs. 2-3: ``curves`` maps a label to an array (replica, time) of KE; shaded band = 1 standard error.
+ENERGY_ROWS = (
+    ("kinetic_energy", "total kinetic energy [m g d]"),
+    ("kinetic_energy_nonrotational", "KE minus rigid rotation about z [m g d]"),
+    ("mechanical_energy", "KE + PE [m g d]"),
+)
 
-    ``extra_panels`` is a sequence of (ylabel, {label: (replica, time) array}) drawn below, e.g. the rigid-
-    rotation KE and the mechanical energy, so that what grows can be told apart.
+
+def figure_ke_curves(columns, path, *, suptitle=None, rows=ENERGY_ROWS):
+    """Figs. 2-3: one column per study, one row per energy; mean over replicas, band = 1 standard error.
+
+    ``columns`` is a list of dicts(title=, legend_title=, time=(T,), curves={label: {row_name: (replica, T)}}),
+    ``rows`` the (row_name, y label) pairs to draw: by default the total KE, the KE without its rigid-rotation
+    part L_z^2 / (2 I), and the mechanical energy, so that what grows can be told apart.
     """
-    rows = 1 + len(extra_panels)
-    fig, axes = plt.subplots(rows, 1, figsize=(7.0, 3.2 * rows + 0.6), sharex=True, squeeze=False)
-    colors = plt.cm.viridis(np.linspace(0.0, 0.9, max(len(curves), 1)))
-    panels = [(ylabel, curves), *extra_panels]
-    for ax, (label_y, data) in zip(axes[:, 0], panels, strict=True):
-        for color, (label, values) in zip(colors, data.items(), strict=False):
-            mean, err = mean_and_stderr(values, 0)
-            ax.plot(time, mean, color=color, label=str(label), lw=1.4)
-            ax.fill_between(time, mean - err, mean + err, color=color, alpha=0.25, lw=0)
-        ax.set_ylabel(label_y)
-        ax.grid(alpha=0.3)
-    axes[0, 0].set_title(title)
-    axes[0, 0].legend(title=legend_title, fontsize=8, title_fontsize=9, ncol=2)
-    axes[-1, 0].set_xlabel("time [sqrt(d/g)]")
+    n_rows, n_cols = len(rows), len(columns)
+    fig, axes = plt.subplots(n_rows, n_cols, figsize=(4.6 * n_cols + 0.6, 2.9 * n_rows + 0.8), sharex="col",
+                             squeeze=False)
+    for col, spec in enumerate(columns):
+        colors = plt.cm.viridis(np.linspace(0.0, 0.85, max(len(spec["curves"]), 1)))
+        for row, (name, label_y) in enumerate(rows):
+            ax = axes[row, col]
+            for color, (label, data) in zip(colors, spec["curves"].items(), strict=False):
+                mean, err = mean_and_stderr(data[name], 0)
+                ax.plot(spec["time"], mean, color=color, label=str(label), lw=1.3)
+                ax.fill_between(spec["time"], mean - err, mean + err, color=color, alpha=0.25, lw=0)
+            ax.grid(alpha=0.3)
+            if col == 0:
+                ax.set_ylabel(label_y)
+        axes[0, col].set_title(spec["title"], fontsize=10)
+        axes[0, col].legend(title=spec.get("legend_title"), fontsize=8, title_fontsize=8, ncol=2)
+        axes[-1, col].set_xlabel("time [sqrt(d/g)]")
+    if suptitle:
+        fig.suptitle(suptitle)
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    fig.savefig(path, dpi=110)
     plt.close(fig)
     return path
 

@@ -45,7 +45,7 @@ def check_fall(params: Params | None = None, n: int = 8, duration: float = 120.0
     theta_top, theta_bot = (float(x) for x in theta_bounds(params))
     margin = 0.5 / float(params.radius)
     theta = rng.uniform(theta_top + margin, theta_bot - margin, n)
-    state = make_state(theta, phi, np.zeros(n), np.zeros(n), dtype=np.float64)
+    state = make_state(theta, phi, np.zeros(n), np.zeros(n))
     steps = int(round(duration / dt / 100)) * 100
     result = simulate(params, state, steps=steps, dt=dt, record_every=100)
     ds = to_xarray(result, {"check": "fall"})
@@ -65,7 +65,7 @@ def check_head_on(params: Params | None = None, radius: float = 3.0, speed: floa
     gap = 0.2
     half_angle = (1.0 + gap) / (2 * radius)
     state = make_state(np.full(2, np.pi / 2), np.array([-half_angle, half_angle]), np.zeros(2),
-                       np.array([speed, -speed]), dtype=np.float64)
+                       np.array([speed, -speed]))
     # First meeting after gap / (2 v); the next after (2 pi R - d) / (2 e v): cover `meetings` of them.
     duration = gap / (2 * speed) + sum((2 * np.pi * radius - 1.0) / (2 * speed * e**k) for k in range(1, meetings)) + 0.3
     steps = int(math.ceil(duration / dt / 50)) * 50
@@ -89,7 +89,7 @@ def check_flat(params: Params | None = None, n: int = 100, duration: float = 40.
     params = (params or Params()).replace(flat=True)
     members = []
     for zero in (True, False):
-        state = random_state(params, n, seed=seed, zero_momentum=zero, dtype=np.float64)
+        state = random_state(params, n, seed=seed, zero_momentum=zero)
         steps = int(round(duration / dt / 100)) * 100
         result = simulate(params, state, steps=steps, dt=dt, record_every=100)
         ds = to_xarray(result)

@@ -51,7 +51,7 @@ def collision_data(radius: float = 3.0, speed: float = 1.0, impact_parameter: fl
     offset = impact_parameter / (2 * radius)
     theta0 = np.array([np.pi / 2 - offset, np.pi / 2 + offset])
     phi0 = np.array([-half_angle, half_angle])
-    state = make_state(theta0, phi0, np.zeros(2), np.array([speed, -target_speed]), dtype=np.float64)
+    state = make_state(theta0, phi0, np.zeros(2), np.array([speed, -target_speed]))
     approach_steps = int(round(gap / (speed + target_speed) / dt / 10)) * 10
     total_steps = approach_steps + int(round(0.4 / dt / 10)) * 10
     full = simulate(params, state, steps=total_steps, dt=dt, record_every=10)
