@@ -10,6 +10,7 @@ Layers: space -> forces -> integrators -> simulation -> (ensembles, sensitivity)
 """
 
 from sphere_md._version import __version__
+from sphere_md.ensembles import sweep
 from sphere_md.forces import Interactions, interactions
 from sphere_md.initial import pad_state, random_state
 from sphere_md.io import open_sphere_md, read_final_state, to_xarray, write_netcdf
@@ -24,5 +25,5 @@ __all__ = [
     "__version__", "Interactions", "InputError", "Params", "SimulationResult", "State", "angular_momentum_z",
     "contact_time", "geodesic_distance", "interactions", "kinetic_energy", "kinetic_energy_rotation",
     "make_state", "open_sphere_md", "pad_state", "pair_contact_time", "pair_restitution", "random_state",
-    "read_final_state", "simulate", "sphere_space", "strip_space", "to_xarray", "wall_damping", "write_netcdf",
+    "read_final_state", "simulate", "sweep", "sphere_space", "strip_space", "to_xarray", "wall_damping", "write_netcdf",
 ]

@@ -132,6 +132,29 @@ def write_netcdf(ds: xr.Dataset, path, encoding: dict | None = None):
         raise
 
 
+def compressed_encoding(ds: xr.Dataset, level: int = 4, max_chunk_bytes: int = 4 << 20) -> dict:
+    """netCDF4 encoding: every numeric variable zlib-compressed (with shuffle) in chunks of at most ~4 MiB.
+
+    A chunk spans whole trailing dims (a member's full series, a disk's full state) and is cut along the
+    leading dims first, so reading one member's series or one variable over all members stays cheap.
+    Strings (vlen) cannot be compressed in netCDF4 and are left alone; compression is lossless.
+    """
+    encoding = {}
+    for name, var in ds.variables.items():
+        if var.dtype.kind not in "biuf" or var.ndim == 0:
+            continue
+        chunks = list(var.shape)
+        k = 0
+        while int(np.prod(chunks)) * var.dtype.itemsize > max_chunk_bytes and k < len(chunks):
+            if chunks[k] > 1:
+                chunks[k] = max(1, chunks[k] // 2)
+            else:
+                k += 1
+        encoding[name] = {"zlib": True, "complevel": level, "shuffle": True,
+                          "chunksizes": tuple(max(1, c) for c in chunks)}
+    return encoding
+
+
 class FileFormatError(ValueError):
     """A file that is not a (complete) sphere_md file."""
 

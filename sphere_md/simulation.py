@@ -121,13 +121,16 @@ def _per_disk_leaves(tree, n):
 
 
 def scan_records(carry: SimCarry, params: Params, dt, t_start, *, integrator: str, n_records: int,
-            record_every: int, trajectory: bool = False, guards: bool = True):
+            record_every: int, trajectory: bool = False, guards: bool = True, remat: bool = False):
     """Advance ``n_records * record_every`` steps from ``carry``; return the new carry and the records.
 
     Pure and unjitted (differentiate it, vmap it, or jit it: :func:`advance` is its jitted form).
     Time is t_start + step * dt with the global step counter in the carry, so chunks compose exactly.
     Records are dicts of the SERIES names (plus ``max_pair_power``, and the trajectory if asked), each with
     a leading axis of length n_records.
+    ``remat=True`` (static) wraps each step and each record in ``jax.checkpoint`` (nested remat): reverse mode
+    then stores one carry per record plus one per step of the record being differentiated, not every step's
+    intermediates, at the price of recomputing each step's forward twice.  Values are unchanged.
     """
     integ = get_integrator(integrator)
 
@@ -155,15 +158,25 @@ def scan_records(carry: SimCarry, params: Params, dt, t_start, *, integrator: st
                 injected=jax.tree_util.tree_map(lambda a, b: jnp.where(frozen, a, b), c.injected, new.injected))
         return new, None
 
+    if remat:
+        one_step = jax.checkpoint(one_step)
+
     def one_record(c: SimCarry, _):
         c, _ = jax.lax.scan(one_step, c, None, length=record_every)
         return c, observe(c, params, t_start + c.step * dt, integrator, trajectory)
 
+    if remat:
+        one_record = jax.checkpoint(one_record)
     return jax.lax.scan(one_record, carry, None, length=n_records)
 
 
-advance = jax.jit(scan_records, static_argnames=("integrator", "n_records", "record_every", "trajectory", "guards"))
+advance = jax.jit(scan_records, static_argnames=("integrator", "n_records", "record_every", "trajectory", "guards",
+                                                 "remat"))
 advance.__doc__ = "Jitted :func:`scan_records` (one compilation per integrator, chunk length and record interval)."
+
+
+# One compiled program instead of ~100 op-by-op compilations (seconds at every CLI start).
+_initial_carry_jit = jax.jit(initial_carry, static_argnames=("integrator",))
 
 
 @functools.partial(jax.jit, static_argnames=("integrator", "trajectory"))
@@ -220,7 +233,7 @@ def simulate(params: Params, state: State, *, steps: int = 10000, dt: float = 1e
     n_records = steps // record_every
     options = dict(steps=steps, dt=dt, record_every=record_every, integrator=integrator, t0=t0)
     if carry is None:
-        carry = initial_carry(state, params, integrator, t0)
+        carry = _initial_carry_jit(state, params, integrator, t0)
         first = jax.device_get(_observe_jit(carry, params, jnp.asarray(t0, dtype), integrator, trajectory))
         series = {k: [np.asarray(v)[None]] for k, v in first.items()}
         series["time"] = [np.array([t0])]

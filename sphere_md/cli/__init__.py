@@ -17,7 +17,7 @@ class OneLineParser(argparse.ArgumentParser):
         self.exit(2, f"sphere-md: error: {message} (see sphere-md {self.prog.split()[-1]} --help)\n")
 
 
-SUBCOMMANDS = ("run", "sweep", "info")
+SUBCOMMANDS = ("run", "sweep", "reproduce", "info")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -39,11 +39,11 @@ def main(argv=None) -> int:
         import jax
 
         jax.config.update("jax_enable_x64", True)
+    import warnings
+
     from sphere_md.initial import PlacementError
     from sphere_md.io import FileFormatError
     from sphere_md.validation import InputError
-
-    import warnings
 
     def one_line_warning(message, category, filename, lineno, file=None, line=None):
         print(f"sphere-md: warning: {message}", file=sys.stderr)

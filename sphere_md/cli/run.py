@@ -1,4 +1,12 @@
-"""``sphere-md run``: one simulation, written to a netCDF file (contract.md)."""
+"""``sphere-md run``: one simulation, written to a netCDF file (contract.md).
+
+The run goes in chunks; after each the file is rewritten atomically with status "running" and an exact
+checkpoint (:mod:`sphere_md.checkpoint`), so ``sphere-md run --resume FILE`` continues a killed run and
+gives the same file contents as an uninterrupted run (same machine and precision).  SIGINT/SIGTERM stop the
+run at the next chunk boundary with status "interrupted" (a second signal stops at once; the last
+"running" checkpoint is then kept).  The helpers for progress, signals and resume options are shared with
+``sphere-md sweep``.
+"""
 
 from __future__ import annotations
 
@@ -10,28 +18,42 @@ import time
 
 from sphere_md.cli.options import (
     MODEL_DEFAULTS,
+    _int,
     add_model_options,
     add_run_options,
     params_from_args,
     resolve_latitude,
     run_attrs,
 )
-from sphere_md.validation import InputError
+from sphere_md.validation import InputError, check_int
 
 
 def add_parser(sub):
     p = sub.add_parser("run", help="run one simulation and write RUN.nc",
                        description="Run one simulation of disks on the sphere band and write a netCDF file. "
                                    "Exit status: 0 done, 2 bad input, 3 stopped by a guard (file kept, "
-                                   "status 'failed: ...'), 130 interrupted.")
-    p.add_argument("--out", required=True, help="output netCDF file (written atomically)")
+                                   "status 'failed: ...'), 130 interrupted (file kept, status 'interrupted', "
+                                   "continue with --resume).")
+    p.add_argument("--out", default=None,
+                   help="output netCDF file (written atomically); required unless --resume, which defaults to "
+                        "rewriting the resumed file")
     p.add_argument("--init", default=None,
                    help="start from the final state of a file this tool wrote (disks and geometry from the file)")
     p.add_argument("--trajectory", action="store_true", help="also store positions at every record")
+    add_checkpoint_options(p)
     add_model_options(p)
     add_run_options(p)
-    p.set_defaults(func=run_command)
+    p.set_defaults(func=run_command, parser=p)
     return p
+
+
+def add_checkpoint_options(p):
+    p.add_argument("--resume", default=None, metavar="FILE",
+                   help="continue the run checkpointed in FILE (status 'running' or 'interrupted'); every option "
+                        "comes from the file, an option given here must agree with it")
+    p.add_argument("--checkpoint-every", type=_int, default=None, metavar="STEPS",
+                   help="steps between checkpoints, rounded to whole records (default: 1/20 of the run, at most "
+                        "20000)")
 
 
 def check_output_path(path: str):
@@ -42,6 +64,11 @@ def check_output_path(path: str):
         raise InputError(f"--out {path!r}: folder {folder!r} is not writable")
     if os.path.isdir(path):
         raise InputError(f"--out {path!r} is a folder; give a file name such as run.nc")
+
+
+def default_checkpoint_every(steps: int, record_every: int) -> int:
+    """About 1/20 of the run in whole records, at most 20000 steps, at least one record."""
+    return max(record_every, min(20000, (steps // 20) // record_every * record_every or record_every))
 
 
 def geometry_from_init(args):
@@ -62,8 +89,12 @@ def geometry_from_init(args):
     return state, radius, latitude
 
 
-class _Interrupt:
-    """SIGINT/SIGTERM set a flag; the run stops at the next chunk boundary, after a checkpoint."""
+# ----------------------------------------------------------------------------- shared with sphere-md sweep
+class Interrupt:
+    """SIGINT/SIGTERM set a flag; the run stops at the next chunk boundary, after a checkpoint.
+
+    A second signal raises KeyboardInterrupt at once (the file then keeps its last "running" checkpoint).
+    """
 
     def __init__(self):
         self.signum = None
@@ -73,6 +104,8 @@ class _Interrupt:
         return self
 
     def _handle(self, signum, frame):
+        if self.signum is not None:
+            raise KeyboardInterrupt
         self.signum = signum
 
     def __exit__(self, *exc):
@@ -80,19 +113,87 @@ class _Interrupt:
             signal.signal(s, handler)
 
 
-class _Stop(Exception):
-    pass
+class Stop(Exception):
+    """Raised from a chunk callback after a signal: carries the partial result."""
 
 
-def run_command(args) -> int:
+def progress_bar(args, total: int, initial: int = 0, desc: str = "sphere-md run"):
+    """A tqdm bar (elapsed, steps/s, ETA) on an interactive stderr or with --progress; None otherwise."""
+    show = sys.stderr.isatty() if args.progress is None else args.progress
+    if not show:
+        return None
+    from tqdm import tqdm
+
+    return tqdm(total=total, initial=initial, unit="step", unit_scale=True, desc=desc, file=sys.stderr,
+                dynamic_ncols=True, smoothing=0.1)
+
+
+def _same(a, b) -> bool:
+    if isinstance(a, str) or isinstance(b, str):
+        return str(a) == str(b)
+    if isinstance(a, list | tuple) or isinstance(b, list | tuple):
+        a, b = list(a), list(b)
+        return len(a) == len(b) and all(_same(x, y) for x, y in zip(a, b, strict=True))
+    return math.isclose(float(a), float(b), rel_tol=1e-12, abs_tol=0.0)
+
+
+def check_resume_options(args, file_values: dict, where: str):
+    """Refuse options given with --resume that contradict the file ({dest: value in the file}).
+
+    An option counts as given when its value differs from the parser's default (argparse keeps no record
+    of what was typed); options absent from ``file_values`` are ignored.
+    """
+    parser = args.parser
+    for dest, file_value in file_values.items():
+        value = getattr(args, dest, None)
+        if value is None or value == parser.get_default(dest):
+            continue
+        if isinstance(value, bool):
+            value = int(value)
+        if file_value is None or not _same(value, file_value):
+            option = "--" + dest.replace("_", "-")
+            shown = "absent" if file_value is None else file_value
+            raise InputError(f"{option} {value} contradicts {where}, which has {shown}; with --resume every option "
+                             "comes from the file: drop it, or start a new run")
+
+
+def enable_x64_for(attrs):
+    """Match jax's precision to a file's (x64 = 1 turns double precision on before any array is made)."""
+    import jax
+
+    if int(attrs.get("x64", 0)) and not jax.config.jax_enable_x64:
+        jax.config.update("jax_enable_x64", True)
+
+
+def check_version(attrs, where: str):
+    """A checkpoint resumes bit for bit only with the sphere_md version that wrote it."""
+    from sphere_md._version import __version__
+    from sphere_md.io import FileFormatError
+
+    written = attrs.get("sphere_md_version")
+    if written != __version__:
+        raise FileFormatError(f"{where} was written by sphere_md {written}, this is {__version__}; resume it with "
+                              f"sphere_md {written}")
+
+
+# ------------------------------------------------------------------------------------------------ the command
+RUN_RESUME_OPTIONS = ("radius", "n", "latitude", "band_width", "k_n", "gamma_n", "gamma_s", "mu", "wall_restitution",
+                      "gravity", "drive_amplitude", "drive_frequency", "flat", "integrator", "clamp_normal",
+                      "contact_law", "ablation", "zero_momentum", "steps", "dt", "record_every", "seed", "speed",
+                      "x64", "trajectory", "checkpoint_every")
+_NOT_CARRIED = ("status", "wall_time_s", "sphere_md_version", "jax_version", "jaxlib_version", "jax_md_version")
+
+
+def _new_run(args):
+    """(params, state, attrs, run settings) of a fresh run from the options."""
     import jax.numpy as jnp
 
     from sphere_md.initial import MAX_AREA_FRACTION, random_state
     from sphere_md.integrators import available
-    from sphere_md.io import to_xarray, write_netcdf
-    from sphere_md.simulation import simulate
     from sphere_md.validation import validate_all, validate_params
 
+    if args.out is None:
+        raise InputError("--out is required (the output file, e.g. --out run.nc), unless --resume is given")
     check_output_path(args.out)
     if args.integrator not in available():
         raise InputError(f"--integrator must be one of {', '.join(available())}, got {args.integrator!r}")
@@ -111,54 +212,123 @@ def run_command(args) -> int:
     params = validate_params(params_from_args(args, radius, latitude))
     steps, dt, record_every = validate_all(params, n=n, steps=args.steps, dt=args.dt,
                                            record_every=args.record_every, speed=args.speed, force=args.force)
+    every = default_checkpoint_every(steps, record_every) if args.checkpoint_every is None else \
+        check_int("--checkpoint-every", args.checkpoint_every, 1)
     if state is None:
         state = random_state(params, n, seed=args.seed, speed=args.speed, zero_momentum=args.zero_momentum,
                              dtype=dtype, max_area_fraction=0.9 if args.force else MAX_AREA_FRACTION)
-
     attrs = run_attrs(args)
-    attrs.update(n=n, latitude=latitude, init=args.init or "none", trajectory=int(args.trajectory),
-                 band_width=2 * radius * math.radians(latitude))
-    show_progress = sys.stderr.isatty() if args.progress is None else args.progress
-    bar = None
-    if show_progress:
-        from tqdm import tqdm
+    attrs.update(kind="run", n=n, latitude=latitude, init=args.init or "none", trajectory=int(args.trajectory),
+                 band_width=2 * radius * math.radians(latitude), checkpoint_every=every)
+    run = dict(steps=steps, dt=dt, record_every=record_every, integrator=args.integrator, trajectory=args.trajectory,
+               chunk_steps=every)
+    return params, state, attrs, run, None, None, args.out
 
-        bar = tqdm(total=steps, unit="step", desc="sphere-md run", file=sys.stderr, dynamic_ncols=True)
-    chunk_steps = max(record_every, min(20000, (steps // 20) // record_every * record_every or record_every))
 
-    with _Interrupt() as interrupt:
-        def checkpoint(partial):
-            write_netcdf(to_xarray(partial, attrs), args.out)
+def _resumed_run(args):
+    """(params, state, attrs, run settings, carry, previous series, out) from a --resume file."""
+    import jax
+    import numpy as np
+
+    from sphere_md import checkpoint as ckpt
+    from sphere_md.io import FileFormatError, open_sphere_md
+    from sphere_md.params import LEAF_NAMES, Params
+    from sphere_md.simulation import SERIES, initial_carry
+    from sphere_md.state import State
+
+    where = f"--resume file {args.resume!r}"
+    if args.init:
+        raise InputError("--init cannot be combined with --resume (the resumed run's state comes from its file)")
+    ds = open_sphere_md(args.resume)
+    ckpt.check_resumable(ds, "run", where)
+    check_version(ds.attrs, where)
+    a = ds.attrs
+    missing = [k for k in ("steps", "dt", "record_every", "integrator", "x64", "checkpoint_every", "trajectory",
+                           "flat", "clamp_normal", "contact_law", "ablation") if k not in a]
+    if missing:
+        raise FileFormatError(f"{where} lacks the attributes {', '.join(missing)}; it cannot be resumed")
+    check_resume_options(args, {k: a.get(k) for k in RUN_RESUME_OPTIONS}, where)
+    out = args.out or args.resume
+    check_output_path(out)
+    enable_x64_for(a)
+    dtype = np.dtype(np.float64 if int(a["x64"]) else np.float32)
+    static = Params(flat=bool(int(a["flat"])), clamp_normal=bool(int(a["clamp_normal"])),
+                    contact_law=str(a["contact_law"]), ablation=str(a["ablation"]))
+    params = ckpt.from_variables(ds, static.replace(**{k: np.zeros((), np.float64) for k in LEAF_NAMES}), "params",
+                                 where)
+    try:
+        fields = [ds[f].values for f in ("theta", "phi", "v_theta", "v_phi")]
+        state = State(*(x.astype(dtype) for x in fields), ds["active"].values.astype(bool),
+                      ds["diameter"].values.astype(dtype), ds["mass"].values.astype(dtype))
+    except KeyError as exc:
+        raise FileFormatError(f"{where} lacks the final-state variable {exc}; it cannot be resumed") from None
+    integrator = str(a["integrator"])
+    template = jax.eval_shape(lambda s, p: initial_carry(s, p, integrator), state, params.astype(dtype))
+    carry = ckpt.from_variables(ds, template, "carry", where)
+    names = list(SERIES) + ["max_pair_power"] + (["trajectory_theta", "trajectory_phi"] if int(a["trajectory"]) else [])
+    previous = {"time": ds.time.values}
+    for name in names:
+        var = "max_pair_dissipative_power" if name == "max_pair_power" else name
+        if var not in ds:
+            raise FileFormatError(f"{where} lacks the series {var}; it cannot be resumed")
+        previous[name] = ds[var].values
+    if len(previous["time"]) - 1 != int(carry.step) // int(a["record_every"]):
+        raise FileFormatError(f"{where}: its series ({len(previous['time'])} records) do not match its checkpoint "
+                              f"(step {int(carry.step)})")
+    attrs = {k: v for k, v in a.items() if not ckpt.is_checkpoint_attr(k) and k not in _NOT_CARRIED}
+    run = dict(steps=int(a["steps"]), dt=float(a["dt"]), record_every=int(a["record_every"]), integrator=integrator,
+               trajectory=bool(int(a["trajectory"])), chunk_steps=int(a["checkpoint_every"]))
+    return params, state, attrs, run, carry, previous, out
+
+
+def run_command(args) -> int:
+    from sphere_md import checkpoint as ckpt
+    from sphere_md.io import to_xarray, write_netcdf
+    from sphere_md.simulation import simulate
+
+    if args.resume:
+        params, state, attrs, run, carry, previous, out = _resumed_run(args)
+    else:
+        params, state, attrs, run, carry, previous, out = _new_run(args)
+    steps = run["steps"]
+    done = 0 if carry is None else int(carry.step)
+    bar = progress_bar(args, steps, done)
+
+    def checkpoint_dataset(partial):
+        return ckpt.add_checkpoint(to_xarray(partial, attrs), {"carry": partial.carry, "params": partial.params})
+
+    with Interrupt() as interrupt:
+        def on_chunk(partial):
+            write_netcdf(checkpoint_dataset(partial), out)
             if bar is not None:
                 bar.update(int(partial.carry.step) - bar.n)
             if interrupt.signum is not None:
-                raise _Stop(partial)
+                raise Stop(partial)
 
         started = time.perf_counter()
         try:
-            result = simulate(params, state, steps=steps, dt=dt, record_every=record_every,
-                              integrator=args.integrator, trajectory=args.trajectory, chunk_steps=chunk_steps,
-                              callback=checkpoint)
-        except _Stop as stop:
+            result = simulate(params, state, callback=on_chunk, carry=carry, previous=previous, **run)
+        except Stop as stop:
             partial = stop.args[0]
             partial.status = "interrupted"
-            write_netcdf(to_xarray(partial, attrs), args.out)
+            write_netcdf(checkpoint_dataset(partial), out)
             if bar is not None:
                 bar.close()
-            print(f"sphere-md: interrupted at step {int(partial.carry.step)}; the records so far are in "
-                  f"{args.out} (status 'interrupted')", file=sys.stderr)
+            print(f"sphere-md: interrupted at step {int(partial.carry.step)} of {steps}; the records so far and a "
+                  f"checkpoint are in {out} (status 'interrupted'); continue with: sphere-md run --resume {out}",
+                  file=sys.stderr)
             return 130
         elapsed = time.perf_counter() - started
     if bar is not None:
         bar.update(steps - bar.n)
         bar.close()
-    write_netcdf(to_xarray(result, {**attrs, "wall_time_s": elapsed}), args.out)
+    write_netcdf(to_xarray(result, {**attrs, "wall_time_s": elapsed}), out)
     if result.fault:
-        print(f"sphere-md: run {result.status}; records up to step {result.fault['step']} are kept in {args.out}",
+        print(f"sphere-md: run {result.status}; records up to step {result.fault['step']} are kept in {out}",
               file=sys.stderr)
         return 3
     series = result.series
-    print(f"wrote {args.out}: {n} disks, R = {radius:g}, {steps} steps in {elapsed:.1f} s; "
+    print(f"wrote {out}: {attrs['n']} disks, R = {float(params.radius):g}, {steps} steps in {elapsed:.1f} s; "
           f"KE {series['kinetic_energy'][0]:.4g} -> {series['kinetic_energy'][-1]:.4g}, "
           f"dissipated {series['dissipated_energy'][-1]:.4g}")
     return 0

@@ -1,0 +1,542 @@
+"""Ensembles as one compiled program: every (radius, n, replica) member of a sweep simulated together.
+
+:func:`sweep` draws each member's initial state exactly as a single run would (``random_state`` at the
+member's own radius and n, seed ``seed + replica``), pads every state to the largest n with
+:func:`sphere_md.initial.pad_state` (inactive slots feel and exert nothing and count in no observable), stacks
+the members along a leading *member* axis, and runs :func:`sphere_md.simulation.scan_records` under
+``jax.vmap`` over a batched SimCarry and batched Params leaves.  Radius, latitude and every other Params leaf
+are traced values, so one compilation serves the whole grid (the model *choices*, Params' static fields, are
+shared by all members).  ``TRACE_COUNTS["advance_members"]`` counts how often the batched program was traced.
+
+The run goes in chunks, as :func:`sphere_md.simulation.simulate` does: after each chunk ``callback`` gets the
+partial Dataset (status "running") with an exact checkpoint (:mod:`sphere_md.checkpoint`), and a run can be
+continued from such a Dataset with ``resume=``.
+
+With more than one device (GPUs, or CPU devices forced with
+``XLA_FLAGS=--xla_force_host_platform_device_count=K``) the member axis is sharded over all of them with a
+``NamedSharding`` on a 1-D ``Mesh`` (members padded with copies of member 0 to a multiple of the device
+count; the copies are dropped).  With ``jax.distributed`` initialised on several hosts the same code spans
+all their devices; see docs/scaling.md.
+
+Guards act per member: a member whose guard fires is frozen at its last good state, its records from the
+fault on are NaN (``n_contacts``: -1), and ``member_status`` says why; the others run on.  The run stops early
+only when every member has faulted.
+"""
+
+from __future__ import annotations
+
+import collections
+import dataclasses
+import functools
+import math
+import warnings
+from collections.abc import Callable, Sequence
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import xarray as xr
+
+from sphere_md import checkpoint as ckpt
+from sphere_md.initial import MAX_AREA_FRACTION, area_fraction, pad_state, random_state
+from sphere_md.integrators import get_integrator
+from sphere_md.io import FORMAT_NAME, SERIES_ATTRS, attr_value, library_versions, params_attrs
+from sphere_md.params import LEAF_NAMES, Params
+from sphere_md.simulation import FAULTS, SERIES, choose_chunk, initial_carry, observe, scan_records
+from sphere_md.state import State
+from sphere_md.validation import (
+    InputError,
+    check_int,
+    check_range,
+    check_time_step,
+    validate_params,
+    validate_run_options,
+)
+
+MEMBER_DIMS = ("radius", "n", "replica")
+MEMBER_AXIS = "members"
+TRACE_COUNTS: collections.Counter = collections.Counter()
+_STATE_FIELDS = ("theta", "phi", "v_theta", "v_phi", "active", "diameter", "mass")
+
+
+# ----------------------------------------------------------------------------------------------- the program
+def _members_scan(carry, params, dt, t_start, *, integrator, n_records, record_every, trajectory, guards):
+    """scan_records vmapped over the leading member axis of ``carry`` and of every Params leaf."""
+    TRACE_COUNTS["advance_members"] += 1
+
+    def one(c, p):
+        return scan_records(c, p, dt, t_start, integrator=integrator, n_records=n_records,
+                            record_every=record_every, trajectory=trajectory, guards=guards)
+
+    return jax.vmap(one)(carry, params)
+
+
+advance_members = jax.jit(_members_scan,
+                          static_argnames=("integrator", "n_records", "record_every", "trajectory", "guards"))
+advance_members.__doc__ = ("Jitted, member-vmapped :func:`sphere_md.simulation.scan_records`: one compilation "
+                           "per integrator, chunk length, record interval, member count and padded N.")
+
+
+@functools.partial(jax.jit, static_argnames=("integrator", "trajectory"))
+def _observe_members(carry, params, t, integrator, trajectory):
+    TRACE_COUNTS["observe_members"] += 1
+    return jax.vmap(lambda c, p: observe(c, p, t, integrator, trajectory))(carry, params)
+
+
+@functools.partial(jax.jit, static_argnames=("integrator",))
+def _final_members(carry, params, integrator):
+    return jax.vmap(get_integrator(integrator).to_state)(carry.integrator, params)
+
+
+@functools.partial(jax.jit, static_argnames=("integrator",))
+def _initial_members(states: State, params: Params, integrator: str, t0):
+    return jax.vmap(lambda s, p: initial_carry(s, p, integrator, t0))(states, params)
+
+
+# ------------------------------------------------------------------------------------------------- sharding
+def member_sharding():
+    """NamedSharding of the member axis over all devices (None with one device), and the device count."""
+    devices = jax.devices()
+    if len(devices) == 1:
+        return None, 1
+    mesh = jax.sharding.Mesh(np.array(devices), (MEMBER_AXIS,))
+    return jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec(MEMBER_AXIS)), len(devices)
+
+
+def _pad_members(tree, n_padded):
+    """Host arrays with the member axis padded to ``n_padded`` by repeating member 0."""
+    def pad(x):
+        x = np.asarray(x)
+        extra = n_padded - x.shape[0]
+        return x if extra == 0 else np.concatenate([x, np.repeat(x[:1], extra, axis=0)])
+
+    return jax.tree_util.tree_map(pad, tree)
+
+
+def _to_devices(tree, sharding):
+    """Place host arrays (leading member axis) on the devices; works across processes (jax.distributed)."""
+    if sharding is None:
+        return jax.tree_util.tree_map(jnp.asarray, tree)
+
+    def put(x):
+        x = np.asarray(x)
+        return jax.make_array_from_callback(x.shape, sharding, lambda index: x[index])
+
+    return jax.tree_util.tree_map(put, tree)
+
+
+def _to_host(tree, n_members):
+    """Numpy copies of the first ``n_members`` members (gathered from every process when distributed)."""
+    if jax.process_count() > 1:
+        from jax.experimental import multihost_utils
+
+        tree = multihost_utils.process_allgather(tree, tiled=True)
+    return jax.tree_util.tree_map(lambda x: np.asarray(x)[:n_members], jax.device_get(tree))
+
+
+# ------------------------------------------------------------------------------------------- initial states
+def _parse_grid(radii, ns, replicas):
+    radii = [check_range("radius", r, 0.0, None, low_open=True) for r in np.atleast_1d(radii).tolist()]
+    ns = [check_int("n", n, 1) for n in np.atleast_1d(ns).tolist()]
+    replicas = check_int("replicas", replicas, 1)
+    if not radii or not ns:
+        raise InputError("a sweep needs at least one radius and one n")
+    for name, values in (("radii", radii), ("n", ns)):
+        if len(set(values)) != len(values):
+            raise InputError(f"the {name} of a sweep must be distinct, got {', '.join(f'{v:g}' for v in values)}")
+    return radii, ns, replicas
+
+
+def member_latitude(params: Params, radius: float, band_width: float | None) -> float:
+    """The latitude [rad] of the members at ``radius``: params.latitude, or W / 2R for a band width W.
+
+    W / 2R goes through degrees exactly as ``sphere-md run --band-width`` computes it, so a member's
+    latitude, and hence its initial state, is bitwise that of the corresponding single run.
+    """
+    if band_width is None:
+        return params.latitude
+    return math.radians(math.degrees(float(band_width) / (2.0 * radius)))
+
+
+def member_params(params: Params, radii, band_width=None) -> list[Params]:
+    """The scalar Params of each radius (radius and, with a band width, latitude replaced)."""
+    return [params.replace(radius=r, latitude=member_latitude(params, r, band_width)) for r in radii]
+
+
+def check_grid(params: Params, radii, ns, *, dt=None, band_width=None, force=False,
+               max_area_fraction=MAX_AREA_FRACTION):
+    """Validity (and, unless forced, accuracy) of every radius of a sweep, and that every n fits every radius.
+
+    Raises InputError naming the offending radius or n and what would fit.
+    """
+    if band_width is not None:
+        check_range("band_width", band_width, 0.0, None, low_open=True)
+    per_radius = member_params(params, radii, band_width)
+    for radius, p in zip(radii, per_radius, strict=True):
+        try:
+            validate_params(p)
+        except InputError as exc:
+            raise InputError(f"radius {radius:g}: {exc}") from None
+    if dt is not None:
+        check_time_step(per_radius[0], dt, force)  # the contact time does not depend on the geometry
+    limit = 0.9 if force else max_area_fraction
+    for radius, p in zip(radii, per_radius, strict=True):
+        for n in ns:
+            fraction = area_fraction(p, n)
+            if fraction > limit:
+                fit = int(limit / fraction * n)
+                raise InputError(f"n = {n} disks do not fit radius {radius:g}: they fill {fraction:.3f} of the "
+                                 f"band's area, above the limit {limit}; use n <= {fit} at that radius or drop it")
+            if fraction > max_area_fraction:
+                warnings.warn(f"n = {n} disks fill {fraction:.3f} of the band at radius {radius:g}, above the "
+                              f"placement limit {max_area_fraction} (forced)", stacklevel=2)
+    return per_radius
+
+
+def initial_states(params: Params, radii, ns, replicas: int, *, seed: int = 0, speed: float = 1.0,
+                   zero_momentum: bool = False, band_width=None, dtype=None,
+                   max_area_fraction: float = MAX_AREA_FRACTION):
+    """Batched Params (leaves of shape (M,)) and batched State ((M, N_max)) of every member of a sweep.
+
+    Members are ordered (radius, n, replica) row-major, M = len(radii) * len(ns) * replicas.  Replica r is
+    ``random_state(params_at_radius, n, seed=seed + r, speed=speed, zero_momentum=zero_momentum)`` (drawn at
+    its own n), then padded to N_max = max(ns) with inactive slots: bitwise what ``sphere-md run --seed
+    seed+r`` with that radius and n draws.
+    """
+    dtype = dtype or jnp.zeros(()).dtype
+    n_max = max(ns)
+    per_radius = member_params(params, radii, band_width)
+    states, leaves = [], {name: [] for name in LEAF_NAMES}
+    for p in per_radius:
+        for n in ns:
+            for r in range(replicas):
+                state = random_state(p, n, seed=seed + r, speed=speed, zero_momentum=zero_momentum, dtype=dtype,
+                                     max_area_fraction=max_area_fraction)
+                states.append(jax.device_get(pad_state(state, n_max)))
+                for name in LEAF_NAMES:
+                    leaves[name].append(float(getattr(p, name)))
+    batched_state = State(*(np.stack([np.asarray(getattr(s, f)) for s in states]) for f in _STATE_FIELDS))
+    batched_params = dataclasses.replace(params, **{k: np.asarray(v, np.float64) for k, v in leaves.items()})
+    return batched_params, batched_state
+
+
+# ---------------------------------------------------------------------------------------------- the host loop
+@dataclasses.dataclass
+class MembersResult:
+    """What :func:`simulate_members` returns (host numpy arrays, leading axis = member).
+
+    series       dict of (M, T) arrays by simulate's names (plus ``time`` (T,)); records at or after a
+                 member's fault are NaN (``n_contacts``: -1)
+    final_state  State of (M, N) arrays: each member's last good state
+    carry        the exact checkpoint (host copy), or None when not asked for
+    fault        (M, 3) int: fault code (0 = fine), step and disk (-1 when fine)
+    done_steps   steps done by the run (every member not faulted has done these)
+    n_devices    devices the member axis was sharded over
+    """
+
+    series: dict
+    final_state: State
+    carry: object
+    fault: np.ndarray
+    done_steps: int
+    n_devices: int
+
+    def member_status(self, total_steps: int) -> list[str]:
+        out = []
+        for code, step, disk in self.fault:
+            if code:
+                out.append(f"failed: {FAULTS[int(code)]} at step {int(step)} (disk {int(disk)})")
+            else:
+                out.append("complete" if self.done_steps >= total_steps else "running")
+        return out
+
+
+def _mask_faulted(series: dict, fault: np.ndarray, record_steps: np.ndarray) -> dict:
+    out = {}
+    bad = (fault[:, 0] > 0)[:, None] & (record_steps[None, :] >= fault[:, 1][:, None])
+    for name, values in series.items():
+        if name == "time":
+            out[name] = values
+            continue
+        mask = bad.reshape(bad.shape + (1,) * (values.ndim - 2))
+        if values.dtype.kind == "f":
+            out[name] = np.where(mask, np.nan, values).astype(values.dtype)
+        else:
+            out[name] = np.where(mask, -1, values).astype(values.dtype)
+    return out
+
+
+def simulate_members(params: Params, states: State | None, *, steps: int, dt: float, record_every: int,
+                     integrator: str = "verlet", t0: float = 0.0, trajectory: bool = False, guards: bool = True,
+                     chunk_steps: int = 20000, callback: Callable[[MembersResult], object] | None = None,
+                     carry=None, previous: dict | None = None, dtype=None, shard: bool = True) -> MembersResult:
+    """Run M members together: ``params`` leaves and ``states`` fields carry a leading member axis.
+
+    The engine behind :func:`sweep` (use that for grids).  Chunks, records and times are those of
+    :func:`sphere_md.simulation.simulate`, so member m equals ``simulate(params[m], states[m])`` up to the
+    round-off of a different summation order.  ``callback(partial)`` runs after every chunk but the last,
+    with the exact host ``carry`` for a checkpoint.  To continue, pass that ``carry`` (host arrays, M
+    members), the ``previous`` series (unmasked or masked: masked records are masked again) and ``dtype``;
+    ``states`` is then unused.
+    """
+    if steps % record_every:
+        raise ValueError(f"steps ({steps}) must be a multiple of record_every ({record_every})")
+    if dtype is None:
+        dtype = np.dtype(states.theta.dtype) if states is not None else jnp.zeros(()).dtype
+    params = params.astype(dtype)
+    n_records = steps // record_every
+    sharding, n_devices = member_sharding() if shard else (None, 1)
+    n_members = int(np.shape(params.radius)[0])
+    n_padded = -(-n_members // n_devices) * n_devices
+    dev_params = _to_devices(_pad_members(params, n_padded), sharding)
+    dt_arr, t0_arr = jnp.asarray(dt, dtype), jnp.asarray(t0, dtype)
+    series_names = list(SERIES) + ["max_pair_power"] + (["trajectory_theta", "trajectory_phi"] if trajectory else [])
+    if carry is None:
+        dev_states = _to_devices(_pad_members(states, n_padded), sharding)
+        dev_carry = _initial_members(dev_states, dev_params, integrator, t0_arr)
+        first = _to_host(_observe_members(dev_carry, dev_params, t0_arr, integrator, trajectory), n_members)
+        series = {k: [np.asarray(first[k])[:, None]] for k in series_names}
+        series["time"] = [np.array([t0], np.float64)]
+    else:
+        dev_carry = _to_devices(_pad_members(carry, n_padded), sharding)
+        series = {k: [np.asarray(previous[k])] for k in series_names}
+        series["time"] = [np.asarray(previous["time"], np.float64)]
+    done_records = sum(len(t) for t in series["time"]) - 1
+    chunk = choose_chunk(n_records, max(1, chunk_steps // record_every))
+
+    def fault_table(c):
+        host = _to_host((c.fault, c.fault_step, c.fault_disk), n_members)
+        return np.stack(host, axis=1).astype(np.int64)
+
+    def result(c, with_carry):
+        fault = fault_table(c)
+        joined = {k: np.concatenate(v, axis=0 if k == "time" else 1) for k, v in series.items()}
+        joined = _mask_faulted(joined, fault, np.arange(len(joined["time"])) * record_every)
+        final = _to_host(_final_members(c, dev_params, integrator), n_members)
+        host_carry = _to_host(c, n_members) if with_carry else None
+        return MembersResult(joined, final, host_carry, fault, done_records * record_every, n_devices)
+
+    while done_records < n_records:
+        dev_carry, records = advance_members(dev_carry, dev_params, dt_arr, t0_arr, integrator=integrator,
+                                             n_records=chunk, record_every=record_every, trajectory=trajectory,
+                                             guards=guards)
+        records = _to_host(records, n_members)
+        steps_of_records = (done_records + 1 + np.arange(chunk)) * record_every
+        for k in series_names:
+            series[k].append(np.asarray(records[k]))
+        series["time"].append(t0 + steps_of_records * dt)
+        done_records += chunk
+        if np.all(fault_table(dev_carry)[:, 0] > 0):
+            break
+        if callback is not None and done_records < n_records:
+            callback(result(dev_carry, True))
+    return result(dev_carry, False)
+
+
+# ------------------------------------------------------------------------------------------------- datasets
+def _member_reshape(values: np.ndarray, shape):
+    return values.reshape(tuple(shape) + values.shape[1:])
+
+
+def members_dataset(result: MembersResult, *, params: Params, radii, ns, replicas: int, steps: int,
+                    attrs: dict, band_width=None, checkpoint: bool = False) -> xr.Dataset:
+    """A :class:`MembersResult` of a (radius, n, replica) grid in the contract.md sweep layout.
+
+    ``params`` is the batched Params the run used (for the static choices and, in a checkpoint, the exact
+    leaves).  With ``checkpoint`` the exact carry and Params leaves are added (:mod:`sphere_md.checkpoint`).
+    """
+    grid = (len(radii), len(ns), replicas)
+    n_members = int(np.prod(grid))
+    series = result.series
+    data = {}
+    for name in SERIES:
+        data[name] = (MEMBER_DIMS + ("time",), _member_reshape(series[name], grid))
+    data["max_pair_dissipative_power"] = (MEMBER_DIMS + ("time",), _member_reshape(series["max_pair_power"], grid))
+    if "trajectory_theta" in series:
+        for name in ("trajectory_theta", "trajectory_phi"):
+            data[name] = (MEMBER_DIMS + ("time", "particle"), _member_reshape(series[name], grid))
+    final = result.final_state
+    for name in ("theta", "phi", "v_theta", "v_phi", "diameter", "mass"):
+        data[name] = (MEMBER_DIMS + ("particle",), _member_reshape(np.asarray(getattr(final, name)), grid))
+    n_max = max(ns)
+    data["active"] = (("n", "particle"), (np.arange(n_max)[None, :] < np.asarray(ns)[:, None]).astype(np.int8))
+    data["member_seed"] = (("replica",), int(attrs.get("seed", 0)) + np.arange(replicas, dtype=np.int64))
+    statuses = result.member_status(steps)
+    data["member_status"] = (MEMBER_DIMS, np.array(statuses, dtype=object).reshape(grid))
+    data["fault_step"] = (MEMBER_DIMS, np.where(result.fault[:, 0] > 0, result.fault[:, 1], -1).reshape(grid))
+    data["fault_disk"] = (MEMBER_DIMS, np.where(result.fault[:, 0] > 0, result.fault[:, 2], -1).reshape(grid))
+    per_member = len(ns) * replicas
+    latitudes = np.asarray(params.latitude, np.float64)[::per_member]  # the exact latitude of each radius [rad]
+    if band_width is not None:
+        data["latitude"] = (("radius",), np.degrees(latitudes))
+    else:
+        data["band_width"] = (("radius",), 2.0 * np.asarray(radii, np.float64) * latitudes)
+    coords = {"radius": np.asarray(radii, np.float64), "n": np.asarray(ns, np.int64),
+              "replica": np.arange(replicas, dtype=np.int64), "time": np.asarray(series["time"], np.float64)}
+    ds = xr.Dataset(data, coords=coords)
+    for name, (units, long_name) in SERIES_ATTRS.items():
+        if name in ds:
+            ds[name].attrs.update(units=units, long_name=long_name)
+    for name, units in (("theta", "rad"), ("phi", "rad"), ("v_theta", "sqrt(g d)"), ("v_phi", "sqrt(g d)")):
+        ds[name].attrs["units"] = units
+    ds.time.attrs["units"] = "sqrt(d / g)"
+    ds.radius.attrs.update(units="d", long_name="sphere radius R")
+    ds["active"].attrs["long_name"] = "1 for a real disk, 0 for a padding slot (per n)"
+    ds["member_status"].attrs["long_name"] = "complete, running, or failed: <why> at step <k> (disk <i>)"
+    for name in SERIES:
+        if ds[name].dtype.kind != "f":
+            ds[name].attrs["missing_value_note"] = "-1 at records from a member's fault on"
+    if "latitude" in ds:
+        ds["latitude"].attrs.update(units="degree", long_name="latitude of the parallels, W / 2R")
+    if "band_width" in ds:
+        ds["band_width"].attrs.update(units="d", long_name="arc length between the parallels, 2 R latitude")
+    scalar = dataclasses.replace(params, **{k: float(np.asarray(getattr(params, k)).ravel()[0]) for k in LEAF_NAMES})
+    out = {"format": FORMAT_NAME, "kind": "sweep", **params_attrs(scalar), **library_versions()}
+    del out["radius"]
+    if band_width is not None:
+        del out["latitude"]
+        out["band_width"] = float(band_width)
+    n_failed = int(np.sum(result.fault[:, 0] > 0))
+    if n_failed:
+        first = int(np.argmax(result.fault[:, 0] > 0))
+        ir, i_n, rep = np.unravel_index(first, grid)
+        status = (f"failed: {n_failed} of {n_members} members stopped by a guard (first: radius {radii[ir]:g}, "
+                  f"n {ns[i_n]}, replica {rep}: {statuses[first][len('failed: '):]}); see member_status")
+    else:
+        status = "complete" if result.done_steps >= steps else "running"
+    out.update(members=n_members, replicas=replicas, n_max=n_max, n_devices=result.n_devices, status=status)
+    out.update(attrs)
+    ds.attrs = {k: attr_value(v) for k, v in out.items()}
+    if checkpoint:
+        ds = ckpt.add_checkpoint(ds, {"carry": result.carry, "params": params})
+    return ds
+
+
+# ----------------------------------------------------------------------------------------------------- sweep
+def sweep(params: Params, radii: Sequence[float], ns: Sequence[int], replicas: int = 1, *, seed: int = 0,
+          steps: int = 10000, dt: float = 1e-3, record_every: int = 100, integrator: str = "verlet",
+          speed: float = 1.0, zero_momentum: bool = False, band_width: float | None = None,
+          trajectory: bool = False, guards: bool = True, chunk_steps: int = 20000, force: bool = False,
+          dtype=None, shard: bool = True, callback: Callable[[xr.Dataset], object] | None = None,
+          resume: xr.Dataset | None = None, attrs: dict | None = None) -> xr.Dataset:
+    """Simulate every (radius, n, replica) member of a grid as one vmapped program; return the Dataset.
+
+    params        the model (its radius is replaced per member, and its latitude when ``band_width`` is given)
+    radii, ns     the sphere radii [d] and disk counts of the grid (distinct values)
+    replicas      members per (radius, n); replica r starts from ``random_state(..., seed=seed + r)``
+    band_width    instead of params.latitude: the arc length W [d] between the parallels, latitude = W / 2R
+                  per radius (then ``latitude`` is a variable over ``radius``)
+    steps, dt, record_every, integrator, trajectory, guards, chunk_steps
+                  as for :func:`sphere_md.simulation.simulate` (dt in sqrt(d/g))
+    speed, zero_momentum
+                  the initial velocities, as for :func:`sphere_md.initial.random_state`
+    force         run past the accuracy checks (dt > t_c / 10, area fraction up to 0.9), as ``--force``
+    dtype         float dtype (default float64 with jax x64 enabled, else float32)
+    shard         shard the member axis over all devices when there are several
+    callback      called after every chunk but the last with the partial Dataset (status "running",
+                  exact checkpoint included): write it to keep a resumable file
+    resume        such a partial Dataset (e.g. read back from a file): continue it; all other arguments
+                  except callback, shard and attrs are then taken from it (:func:`resume_sweep`)
+    attrs         extra file attributes
+
+    Returns the contract.md sweep Dataset: series over (radius, n, replica, time), final per-disk state over
+    (radius, n, replica, particle) padded to max(ns), ``active`` over (n, particle), ``member_status``,
+    ``fault_step``/``fault_disk`` and ``member_seed``; attribute ``status`` is "complete" or "failed: ...".
+    """
+    if resume is not None:
+        return resume_sweep(resume, callback=callback, shard=shard, attrs=attrs)
+    radii, ns, replicas = _parse_grid(radii, ns, replicas)
+    steps, dt, record_every = validate_run_options(steps, dt, record_every, None, speed)
+    get_integrator(integrator)
+    chunk_steps = check_int("chunk_steps", chunk_steps, 1)
+    check_grid(params, radii, ns, dt=dt, band_width=band_width, force=force)
+    dtype = np.dtype(dtype or jnp.zeros(()).dtype)
+    batched_params, states = initial_states(params, radii, ns, replicas, seed=seed, speed=speed,
+                                            zero_momentum=zero_momentum, band_width=band_width, dtype=dtype,
+                                            max_area_fraction=0.9 if force else MAX_AREA_FRACTION)
+    file_attrs = dict(steps=steps, dt=dt, record_every=record_every, integrator=integrator, t0=0.0, seed=seed,
+                      speed=speed, zero_momentum=int(zero_momentum), trajectory=int(trajectory), guards=int(guards),
+                      checkpoint_every=chunk_steps, force=int(force), x64=int(dtype == np.float64))
+    file_attrs.update(attrs or {})
+    grid = dict(params=batched_params, radii=radii, ns=ns, replicas=replicas, steps=steps, band_width=band_width)
+    return _run_grid(grid, file_attrs, batched_params, states, None, None, dtype, callback, shard)
+
+
+def _run_grid(grid, file_attrs, batched_params, states, carry, previous, dtype, callback, shard):
+    a = file_attrs
+
+    def on_chunk(partial: MembersResult):
+        if callback is not None:
+            callback(members_dataset(partial, attrs=a, checkpoint=True, **grid))
+
+    result = simulate_members(batched_params, states, steps=int(a["steps"]), dt=float(a["dt"]),
+                              record_every=int(a["record_every"]), integrator=str(a["integrator"]),
+                              trajectory=bool(a["trajectory"]), guards=bool(a["guards"]),
+                              chunk_steps=int(a["checkpoint_every"]), callback=on_chunk, carry=carry,
+                              previous=previous, dtype=dtype, shard=shard)
+    return members_dataset(result, attrs=a, **grid)
+
+
+_SWEEP_RUN_ATTRS = ("steps", "dt", "record_every", "integrator", "t0", "seed", "speed", "zero_momentum", "trajectory",
+                    "guards", "checkpoint_every", "force", "x64")
+
+
+def sweep_config(ds: xr.Dataset) -> dict:
+    """The options of the sweep a file holds: radii, ns, replicas, band_width (or None) and the run attributes."""
+    a = ds.attrs
+    band_width = a.get("band_width")
+    return dict(radii=[float(r) for r in ds.radius.values], ns=[int(n) for n in ds["n"].values],
+                replicas=int(a.get("replicas", ds.sizes.get("replica", 1))),
+                band_width=None if band_width in (None, "none") else float(band_width),
+                **{k: a[k] for k in _SWEEP_RUN_ATTRS if k in a})
+
+
+def resume_sweep(ds: xr.Dataset, *, callback=None, shard: bool = True, attrs: dict | None = None,
+                 where: str = "the sweep file") -> xr.Dataset:
+    """Continue the sweep checkpointed in ``ds`` (status "running" or "interrupted") to its end.
+
+    Every option comes from the file; the carry and the Params leaves are restored bit for bit, so the
+    result equals the uninterrupted sweep's (same machine and precision).  FileFormatError if ``ds`` is
+    not a resumable sweep file or its checkpoint does not fit its own options.
+    """
+    from sphere_md.io import FileFormatError
+
+    ckpt.check_resumable(ds, "sweep", where)
+    missing = [k for k in _SWEEP_RUN_ATTRS if k not in ds.attrs]
+    if missing:
+        raise FileFormatError(f"{where} lacks the attributes {', '.join(missing)}; it cannot be resumed")
+    cfg = sweep_config(ds)
+    a = ds.attrs
+    dtype = np.dtype(np.float64 if int(a["x64"]) else np.float32)
+    if dtype == np.float64 and not jax.config.jax_enable_x64:
+        raise FileFormatError(f"{where} is a 64-bit run; resume it with jax x64 enabled (--x64)")
+    radii, ns, replicas = cfg["radii"], cfg["ns"], cfg["replicas"]
+    n_members, n_max = len(radii) * len(ns) * replicas, max(ns)
+    static = Params(flat=bool(int(a["flat"])), clamp_normal=bool(int(a["clamp_normal"])),
+                    contact_law=str(a["contact_law"]), ablation=str(a["ablation"]))
+    params_template = dataclasses.replace(static, **{k: np.zeros(n_members, np.float64) for k in LEAF_NAMES})
+    batched_params = ckpt.from_variables(ds, params_template, "params", where)
+    integrator = str(a["integrator"])
+    state_shape = State(*(jax.ShapeDtypeStruct((n_members, n_max), bool if f == "active" else dtype)
+                          for f in _STATE_FIELDS))
+    template = jax.eval_shape(lambda s, p: _initial_members(s, p, integrator, jnp.asarray(0.0, dtype)),
+                              state_shape, batched_params.astype(dtype))
+    carry = ckpt.from_variables(ds, template, "carry", where)
+    grid_shape = (len(radii), len(ns), replicas)
+    previous = {"time": ds.time.values}
+    names = list(SERIES) + ["max_pair_power"] + (["trajectory_theta", "trajectory_phi"] if int(a["trajectory"]) else [])
+    for name in names:
+        var = "max_pair_dissipative_power" if name == "max_pair_power" else name
+        if var not in ds:
+            raise FileFormatError(f"{where} lacks the series {var}; it cannot be resumed")
+        values = ds[var].values
+        if values.shape[:3] != grid_shape:
+            raise FileFormatError(f"{where}: {var} has shape {values.shape}, its grid needs {grid_shape} first")
+        previous[name] = values.reshape((n_members,) + values.shape[3:])
+    computed = ("status", "wall_time_s", "n_devices", "sphere_md_version", "jax_version", "jaxlib_version",
+                "jax_md_version")
+    file_attrs = {k: v for k, v in a.items() if k not in computed and not ckpt.is_checkpoint_attr(k)}
+    file_attrs.update(attrs or {})
+    grid = dict(params=batched_params, radii=radii, ns=ns, replicas=replicas, steps=int(a["steps"]),
+                band_width=cfg["band_width"])
+    return _run_grid(grid, file_attrs, batched_params, None, carry, previous, dtype, callback, shard)
