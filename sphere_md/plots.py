@@ -114,6 +114,7 @@ ENERGY_ROWS = (
     ("kinetic_energy", "total kinetic energy [m g d]"),
     ("kinetic_energy_nonrotational", "KE minus rigid rotation about z [m g d]"),
     ("mechanical_energy", "KE + PE [m g d]"),
+    ("dissipated_energy", "dissipated work W [m g d]"),
 )
 
 
@@ -122,7 +123,8 @@ def figure_ke_curves(columns, path, *, suptitle=None, rows=ENERGY_ROWS):
 
     ``columns`` is a list of dicts(title=, legend_title=, time=(T,), curves={label: {row_name: (replica, T)}}),
     ``rows`` the (row_name, y label) pairs to draw: by default the total KE, the KE without its rigid-rotation
-    part L_z^2 / (2 I), and the mechanical energy, so that what grows can be told apart.
+    part L_z^2 / (2 I), the mechanical energy and the dissipated work, so that what grows can be told apart
+    (E_mech + W stays at E_mech(0): the audit).
     """
     n_rows, n_cols = len(rows), len(columns)
     fig, axes = plt.subplots(n_rows, n_cols, figsize=(4.6 * n_cols + 0.6, 2.9 * n_rows + 0.8), sharex="col",

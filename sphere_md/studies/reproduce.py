@@ -401,6 +401,15 @@ def reproduce(out_dir, grid_name: str = "quick", progress: bool = True) -> dict:
     params = Params(radius=grid.radius_fixed)
     initial = random_state(params, grid.n_fixed, seed=0, zero_momentum=True)
     final = simulate(params, initial, steps=grid.steps, dt=grid.dt, record_every=grid.steps).final_state
+    snapshot = xr.Dataset(
+        {f"{name}_{when}": ("particle", np.asarray(getattr(st, name)))
+         for when, st in (("initial", initial), ("final", final)) for name in ("theta", "phi", "v_theta", "v_phi")},
+        coords={"time": [0.0, grid.duration]},
+        attrs={"format": "sphere_md", "study": "fig1_sphere", "radius": grid.radius_fixed, "latitude": 45.0,
+               "n": grid.n_fixed})
+    for name in snapshot.data_vars:
+        snapshot[name].attrs["units"] = "rad" if name.startswith(("theta", "phi")) else "sqrt(g d)"
+    save(snapshot, "fig1_sphere.nc")
     plots.figure_sphere([
         dict(theta=initial.theta, phi=initial.phi, title="t = 0"),
         dict(theta=final.theta, phi=final.phi, title=f"t = {grid.duration:g}",
