@@ -9,6 +9,7 @@
 Layers: space -> forces -> integrators -> simulation -> (ensembles, sensitivity) -> io / cli.
 """
 
+from sphere_md import analysis, trajectory  # noqa: F401  (modules: sm.analysis.coordination, ...)
 from sphere_md._version import __version__
 from sphere_md.ensembles import sweep
 from sphere_md.forces import Interactions, interactions
@@ -19,11 +20,13 @@ from sphere_md.params import Params, contact_time, pair_contact_time, pair_resti
 from sphere_md.simulation import SimulationResult, simulate
 from sphere_md.space import geodesic_distance, sphere_space, strip_space
 from sphere_md.state import State, make_state
+from sphere_md.trajectory import simulate_trajectory, write_gsd
 from sphere_md.validation import InputError
 
 __all__ = [
-    "__version__", "Interactions", "InputError", "Params", "SimulationResult", "State", "angular_momentum_z",
-    "contact_time", "geodesic_distance", "interactions", "kinetic_energy", "kinetic_energy_rotation",
-    "make_state", "open_sphere_md", "pad_state", "pair_contact_time", "pair_restitution", "random_state",
-    "read_final_state", "simulate", "sweep", "sphere_space", "strip_space", "to_xarray", "wall_damping", "write_netcdf",
+    "__version__", "analysis", "angular_momentum_z", "contact_time", "geodesic_distance", "InputError",
+    "interactions", "Interactions", "kinetic_energy", "kinetic_energy_rotation", "make_state", "open_sphere_md",
+    "pad_state", "pair_contact_time", "pair_restitution", "Params", "random_state", "read_final_state", "simulate",
+    "simulate_trajectory", "SimulationResult", "sphere_space", "State", "strip_space", "sweep", "to_xarray",
+    "trajectory", "wall_damping", "write_gsd", "write_netcdf",
 ]
