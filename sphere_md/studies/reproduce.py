@@ -115,10 +115,18 @@ def radius_sweep(grid: Grid, mode: str, *, ablation: str = "none", zero_momentum
 
 def number_sweep(grid: Grid, *, ablation: str = "none", replicas: int | None = None,
                  params: Params | None = None) -> xr.Dataset:
-    """KE vs time over ``grid.ns`` at constant radius, one padded sweep."""
+    """KE vs time over ``grid.ns`` at constant radius.
+
+    One sweep per N, concatenated along ``n``: padding every member to the largest N would make the pair loop
+    cost max(N)^2 for each of them (the series are identical either way; tests/test_sweep.py checks padding).
+    """
     params = (params or Params()).replace(ablation=ablation)
-    ds = sweep(params, [grid.radius_fixed], list(grid.ns), replicas=replicas or grid.replicas, steps=grid.steps,
-               dt=grid.dt, record_every=grid.record_every, zero_momentum=True, seed=0)
+    parts = []
+    for n in grid.ns:
+        part = sweep(params, [grid.radius_fixed], [n], replicas=replicas or grid.replicas, steps=grid.steps,
+                     dt=grid.dt, record_every=grid.record_every, zero_momentum=True, seed=0)
+        parts.append(part.drop_dims("particle")[[v for v in part.data_vars if "time" in part[v].dims]])
+    ds = xr.concat(parts, dim="n", combine_attrs="drop_conflicts")
     ds.attrs.update(study="number_sweep", ablation=ablation, zero_momentum=1)
     return _energy_variables(ds)
 
