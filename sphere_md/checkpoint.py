@@ -2,8 +2,11 @@
 
 A checkpoint is everything a run needs to continue as if it had never stopped: the whole
 :class:`sphere_md.simulation.SimCarry` (integrator state with its cached accelerations and powers, the
-global step counter, the compensated sums of dissipated and injected work, the guard's fault fields) and
-the Params leaves as the run used them (so no value goes through a decimal or degree round trip).
+global step counter, the compensated sums of dissipated and injected work, the guard's fault fields, the
+neighbor list's capacities) and the Params leaves as the run used them (so no value goes through a decimal
+or degree round trip).  The neighbor list itself is not stored (the carry is saved with ``neighbors=None``):
+every chunk starts from a fresh build, so rebuilding it on resume with the stored capacities
+(``neighbor_capacity``, ``neighbor_skin``) continues bitwise as if the run had never stopped.
 
 Layout in the file: each leaf of a pytree stored under group ``G`` becomes one variable
 ``checkpoint_G_<path>`` (``<path>`` is the leaf's attribute path, e.g. ``checkpoint_carry_integrator_pos``)

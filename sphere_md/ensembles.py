@@ -38,11 +38,26 @@ import numpy as np
 import xarray as xr
 
 from sphere_md import checkpoint as ckpt
+from sphere_md import neighbors as nl
 from sphere_md.initial import MAX_AREA_FRACTION, area_fraction, pad_state, random_state
 from sphere_md.integrators import get_integrator
 from sphere_md.io import FORMAT_NAME, SERIES_ATTRS, attr_value, library_versions, params_attrs
 from sphere_md.params import LEAF_NAMES, Params
-from sphere_md.simulation import FAULTS, SERIES, choose_chunk, initial_carry, observe, scan_records
+from sphere_md.simulation import (
+    DEFAULT_SKIN,
+    FAULTS,
+    SERIES,
+    attach_neighbors,
+    choose_chunk,
+    initial_carry,
+    observe,
+    overflowed,
+    regrow_neighbors,
+    resolve_pairs,
+    scan_records,
+    without_neighbors,
+)
+from sphere_md.space import to_embedded
 from sphere_md.state import State
 from sphere_md.validation import (
     InputError,
@@ -55,6 +70,7 @@ from sphere_md.validation import (
 
 MEMBER_DIMS = ("radius", "n", "replica")
 MEMBER_AXIS = "members"
+VMAP_AXIS = "member"  # the vmapped member axis inside the program (the members agree on neighbor-list rebuilds)
 TRACE_COUNTS: collections.Counter = collections.Counter()
 _STATE_FIELDS = ("theta", "phi", "v_theta", "v_phi", "active", "diameter", "mass")
 
@@ -66,9 +82,9 @@ def _members_scan(carry, params, dt, t_start, *, integrator, n_records, record_e
 
     def one(c, p):
         return scan_records(c, p, dt, t_start, integrator=integrator, n_records=n_records,
-                            record_every=record_every, trajectory=trajectory, guards=guards)
+                            record_every=record_every, trajectory=trajectory, guards=guards, axis_name=VMAP_AXIS)
 
-    return jax.vmap(one)(carry, params)
+    return jax.vmap(one, axis_name=VMAP_AXIS)(carry, params)
 
 
 advance_members = jax.jit(_members_scan,
@@ -89,8 +105,15 @@ def _final_members(carry, params, integrator):
 
 
 @functools.partial(jax.jit, static_argnames=("integrator",))
-def _initial_members(states: State, params: Params, integrator: str, t0):
-    return jax.vmap(lambda s, p: initial_carry(s, p, integrator, t0))(states, params)
+def _initial_members(states: State, params: Params, integrator: str, t0, neighbors=None):
+    if neighbors is None:
+        return jax.vmap(lambda s, p: initial_carry(s, p, integrator, t0))(states, params)
+    return jax.vmap(lambda s, p, nb: initial_carry(s, p, integrator, t0, neighbors=nb))(states, params, neighbors)
+
+
+@jax.jit
+def _embedded_members(states: State, params: Params):
+    return jax.vmap(lambda s, p: to_embedded(s.theta, s.phi, s.v_theta, s.v_phi, p.radius, p.flat)[0])(states, params)
 
 
 # ------------------------------------------------------------------------------------------------- sharding
@@ -269,7 +292,8 @@ def _mask_faulted(series: dict, fault: np.ndarray, record_steps: np.ndarray) -> 
 def simulate_members(params: Params, states: State | None, *, steps: int, dt: float, record_every: int,
                      integrator: str = "verlet", t0: float = 0.0, trajectory: bool = False, guards: bool = True,
                      chunk_steps: int = 20000, callback: Callable[[MembersResult], object] | None = None,
-                     carry=None, previous: dict | None = None, dtype=None, shard: bool = True) -> MembersResult:
+                     carry=None, previous: dict | None = None, dtype=None, shard: bool = True, pairs: str = "auto",
+                     skin: float = DEFAULT_SKIN) -> MembersResult:
     """Run M members together: ``params`` leaves and ``states`` fields carry a leading member axis.
 
     The engine behind :func:`sweep` (use that for grids).  Chunks, records and times are those of
@@ -278,6 +302,9 @@ def simulate_members(params: Params, states: State | None, *, steps: int, dt: fl
     with the exact host ``carry`` for a checkpoint.  To continue, pass that ``carry`` (host arrays, M
     members), the ``previous`` series (unmasked or masked: masked records are masked again) and ``dtype``;
     ``states`` is then unused.
+    ``pairs``, ``skin``: as for :func:`sphere_md.simulation.simulate` ("auto" decides on the padded N); with the
+    neighbor list the capacities are shared by the members, they rebuild together, and an overflow of any
+    member redoes the chunk for all.
     """
     if steps % record_every:
         raise ValueError(f"steps ({steps}) must be a multiple of record_every ({record_every})")
@@ -291,14 +318,27 @@ def simulate_members(params: Params, states: State | None, *, steps: int, dt: fl
     dev_params = _to_devices(_pad_members(params, n_padded), sharding)
     dt_arr, t0_arr = jnp.asarray(dt, dtype), jnp.asarray(t0, dtype)
     series_names = list(SERIES) + ["max_pair_power"] + (["trajectory_theta", "trajectory_phi"] if trajectory else [])
+    # disk slots per member: (M, N) state fields, or the (M, N, ...) leaves of the integrator carry
+    leaf = states.theta[0] if carry is None else jax.tree_util.tree_leaves(carry.integrator)[0][0]
+    n_slots = int(np.shape(leaf)[0])
+    mode = resolve_pairs(pairs, n_slots)
+
+    def place(tree):
+        return tree if sharding is None else _to_devices(jax.device_get(tree), sharding)
+
     if carry is None:
         dev_states = _to_devices(_pad_members(states, n_padded), sharding)
-        dev_carry = _initial_members(dev_states, dev_params, integrator, t0_arr)
+        nbrs = None
+        if mode == "neighbor":
+            nbrs = place(nl.allocate(_embedded_members(dev_states, dev_params), dev_states.active,
+                                     dev_states.diameter, dev_params, skin=skin))
+        dev_carry = _initial_members(dev_states, dev_params, integrator, t0_arr, nbrs)
         first = _to_host(_observe_members(dev_carry, dev_params, t0_arr, integrator, trajectory), n_members)
         series = {k: [np.asarray(first[k])[:, None]] for k in series_names}
         series["time"] = [np.array([t0], np.float64)]
     else:
         dev_carry = _to_devices(_pad_members(carry, n_padded), sharding)
+        dev_carry = place(attach_neighbors(dev_carry, dev_params, integrator, mode, skin, batched=True))
         series = {k: [np.asarray(previous[k])] for k in series_names}
         series["time"] = [np.asarray(previous["time"], np.float64)]
     done_records = sum(len(t) for t in series["time"]) - 1
@@ -313,13 +353,18 @@ def simulate_members(params: Params, states: State | None, *, steps: int, dt: fl
         joined = {k: np.concatenate(v, axis=0 if k == "time" else 1) for k, v in series.items()}
         joined = _mask_faulted(joined, fault, np.arange(len(joined["time"])) * record_every)
         final = _to_host(_final_members(c, dev_params, integrator), n_members)
-        host_carry = _to_host(c, n_members) if with_carry else None
+        host_carry = _to_host(without_neighbors(c), n_members) if with_carry else None
         return MembersResult(joined, final, host_carry, fault, done_records * record_every, n_devices)
 
+    options = dict(integrator=integrator, n_records=chunk, record_every=record_every, trajectory=trajectory,
+                   guards=guards)
     while done_records < n_records:
-        dev_carry, records = advance_members(dev_carry, dev_params, dt_arr, t0_arr, integrator=integrator,
-                                             n_records=chunk, record_every=record_every, trajectory=trajectory,
-                                             guards=guards)
+        before = dev_carry
+        dev_carry, records = advance_members(before, dev_params, dt_arr, t0_arr, **options)
+        while overflowed(dev_carry):
+            # Redo the chunk, every member, from its start with a larger shared list: no contact is dropped.
+            before = place(regrow_neighbors(before, dev_carry, dev_params, integrator, batched=True))
+            dev_carry, records = advance_members(before, dev_params, dt_arr, t0_arr, **options)
         records = _to_host(records, n_members)
         steps_of_records = (done_records + 1 + np.arange(chunk)) * record_every
         for k in series_names:
@@ -418,7 +463,7 @@ def sweep(params: Params, radii: Sequence[float], ns: Sequence[int], replicas: i
           speed: float = 1.0, zero_momentum: bool = False, band_width: float | None = None,
           trajectory: bool = False, guards: bool = True, chunk_steps: int = 20000, force: bool = False,
           dtype=None, shard: bool = True, callback: Callable[[xr.Dataset], object] | None = None,
-          resume: xr.Dataset | None = None, attrs: dict | None = None) -> xr.Dataset:
+          resume: xr.Dataset | None = None, attrs: dict | None = None, pairs: str = "auto") -> xr.Dataset:
     """Simulate every (radius, n, replica) member of a grid as one vmapped program; return the Dataset.
 
     params        the model (its radius is replaced per member, and its latitude when ``band_width`` is given)
@@ -433,6 +478,8 @@ def sweep(params: Params, radii: Sequence[float], ns: Sequence[int], replicas: i
     force         run past the accuracy checks (dt > t_c / 10, area fraction up to 0.9), as ``--force``
     dtype         float dtype (default float64 with jax x64 enabled, else float32)
     shard         shard the member axis over all devices when there are several
+    pairs         "auto", "all" or "neighbor": the contact pair loop, as for :func:`sphere_md.simulation.simulate`
+                  (the choice made is the file attribute ``pairs``)
     callback      called after every chunk but the last with the partial Dataset (status "running",
                   exact checkpoint included): write it to keep a resumable file
     resume        such a partial Dataset (e.g. read back from a file): continue it; all other arguments
@@ -450,13 +497,14 @@ def sweep(params: Params, radii: Sequence[float], ns: Sequence[int], replicas: i
     get_integrator(integrator)
     chunk_steps = check_int("chunk_steps", chunk_steps, 1)
     check_grid(params, radii, ns, dt=dt, band_width=band_width, force=force)
+    mode = resolve_pairs(pairs, max(ns))
     dtype = np.dtype(dtype or jnp.zeros(()).dtype)
     batched_params, states = initial_states(params, radii, ns, replicas, seed=seed, speed=speed,
                                             zero_momentum=zero_momentum, band_width=band_width, dtype=dtype,
                                             max_area_fraction=0.9 if force else MAX_AREA_FRACTION)
     file_attrs = dict(steps=steps, dt=dt, record_every=record_every, integrator=integrator, t0=0.0, seed=seed,
                       speed=speed, zero_momentum=int(zero_momentum), trajectory=int(trajectory), guards=int(guards),
-                      checkpoint_every=chunk_steps, force=int(force), x64=int(dtype == np.float64))
+                      checkpoint_every=chunk_steps, force=int(force), x64=int(dtype == np.float64), pairs=mode)
     file_attrs.update(attrs or {})
     grid = dict(params=batched_params, radii=radii, ns=ns, replicas=replicas, steps=steps, band_width=band_width)
     return _run_grid(grid, file_attrs, batched_params, states, None, None, dtype, callback, shard)
@@ -473,12 +521,12 @@ def _run_grid(grid, file_attrs, batched_params, states, carry, previous, dtype, 
                               record_every=int(a["record_every"]), integrator=str(a["integrator"]),
                               trajectory=bool(a["trajectory"]), guards=bool(a["guards"]),
                               chunk_steps=int(a["checkpoint_every"]), callback=on_chunk, carry=carry,
-                              previous=previous, dtype=dtype, shard=shard)
+                              previous=previous, dtype=dtype, shard=shard, pairs=str(a.get("pairs", "all")))
     return members_dataset(result, attrs=a, **grid)
 
 
 _SWEEP_RUN_ATTRS = ("steps", "dt", "record_every", "integrator", "t0", "seed", "speed", "zero_momentum", "trajectory",
-                    "guards", "checkpoint_every", "force", "x64")
+                    "guards", "checkpoint_every", "force", "x64", "pairs")
 
 
 def sweep_config(ds: xr.Dataset) -> dict:

@@ -87,7 +87,8 @@ def contact_pair_terms(pos_i, pos_j, vel_i, vel_j, diam_i, diam_j, mass_i, mass_
         v_s = jnp.sum((vel_i - vel_j) * b, -1)
 
     if params.contact_law == "hertz":
-        sqrt_delta = jnp.sqrt(delta)
+        # sqrt of a masked argument: sqrt'(0) = inf would make the forward-mode tangent 0 * inf = NaN.
+        sqrt_delta = jnp.where(touching, jnp.sqrt(jnp.where(touching, overlap, 1.0)), 0.0)
         elastic = params.k_n * delta * sqrt_delta
         energy = 0.4 * params.k_n * delta * delta * sqrt_delta
     else:
@@ -109,7 +110,7 @@ def contact_pair_terms(pos_i, pos_j, vel_i, vel_j, diam_i, diam_j, mass_i, mass_
 
 
 def all_pairs(pos, vel, active, diameter, mass, params: Params, frames=None):
-    """The pair loop over all N^2 ordered pairs (i != j, both active): the one place a neighbor list plugs in.
+    """The pair loop over all N^2 ordered pairs (i != j, both active); :func:`interactions` uses it by default.
 
     Returns (force (N, 3), dissipated_power, elastic_energy, n_contacts, max_overlap_ratio (N,), max_pair_power).
     """
@@ -166,12 +167,23 @@ def wall_terms(pos, vel, active, diameter, mass, params: Params, t):
     return force, dissipated, injected, jnp.sum(energy_bottom + energy_top), gaps
 
 
-def interactions(pos, vel, active, diameter, mass, params: Params, t) -> Interactions:
-    """Every force on every disk at one instant (see the module docstring for the laws)."""
+def interactions(pos, vel, active, diameter, mass, params: Params, t, neighbors=None) -> Interactions:
+    """Every force on every disk at one instant (see the module docstring for the laws).
+
+    ``neighbors``: None for the O(N^2) loop over all pairs (:func:`all_pairs`), or a
+    :class:`sphere_md.neighbors.NeighborList` valid at ``pos`` (every pair closer than the largest diameter
+    is in it) for the O(N) loop over its pairs (:func:`sphere_md.neighbors.neighbor_pairs`).  Both give the
+    same outputs up to the round-off of the summation order.
+    """
     act = active.astype(pos.dtype)
     frames = frame_of(pos) if (params.ablation == "frame-difference" and not params.flat) else None
-    f_pair, diss_pair, e_pair, n_contacts, max_ratio, max_pair_power = all_pairs(
-        pos, vel, active, diameter, mass, params, frames)
+    if neighbors is None:
+        pair_loop = all_pairs(pos, vel, active, diameter, mass, params, frames)
+    else:
+        from sphere_md.neighbors import neighbor_pairs  # import here: neighbors builds on this module
+
+        pair_loop = neighbor_pairs(pos, vel, active, diameter, mass, params, neighbors, frames)
+    f_pair, diss_pair, e_pair, n_contacts, max_ratio, max_pair_power = pair_loop
     f_wall, diss_wall, injected, e_wall, wall_gap = wall_terms(pos, vel, active, diameter, mass, params, t)
     f_gravity = -(params.gravity * mass * act)[..., None] * up_tangent(pos, params.flat)
     e_gravity = jnp.sum(params.gravity * mass * act * height(pos, params.radius, params.flat))

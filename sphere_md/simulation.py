@@ -8,6 +8,17 @@ Run-time guards, cheap enough to leave on, are evaluated every step inside the s
 or velocity, an overlap deeper than half a diameter, a disk centre outside the band.  The first fault freezes
 the carry (later steps keep the pre-fault state), and the host keeps every record up to the fault and marks
 the run ``failed: <why> at step <k> (disk <i>)``.
+
+Pairs: ``pairs="all"`` evaluates the contacts over all N^2 pairs; ``pairs="neighbor"`` over an O(N) neighbor
+list (:mod:`sphere_md.neighbors`) that the carry holds (``SimCarry.neighbors``).  Inside the scan the list is
+updated at the start of every step (rebuilt when a disk has moved more than skin / 4 since its last build) and
+flagged when a disk moves more than skin / 4 within a step, so no contact is ever missed.  Every chunk starts
+with a fresh build at the chunk's positions, so a chunk's result depends only on the carry (and the list's
+capacities, which the carry keeps in ``neighbor_capacity``): a run resumed from a checkpoint, whose list is
+rebuilt, stays bitwise equal to the uninterrupted one.  After every chunk the host checks the list's overflow
+flag; if set, the list is re-allocated with larger capacities (or a wider skin) and the chunk is redone from
+the pre-chunk carry: pairs are never dropped.  ``pairs="auto"`` (the default) takes all pairs below
+``AUTO_NEIGHBOR_MIN_N`` disk slots, where they are faster (measured: benchmarks/throughput.py, docs/performance.md).
 """
 
 from __future__ import annotations
@@ -21,9 +32,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from sphere_md import neighbors as nl
 from sphere_md._pytree import dataclass
 from sphere_md.forces import interactions
 from sphere_md.integrators import get_integrator
+from sphere_md.integrators.base import positions_of
 from sphere_md.observables import angular_momentum_z, kinetic_energy, kinetic_energy_rotation
 from sphere_md.params import Params
 from sphere_md.state import State
@@ -36,6 +49,15 @@ FAULTS = {
     2: "overlap deeper than half a diameter",
     3: "a disk centre left the band",
 }
+
+PAIRS = ("auto", "all", "neighbor")
+# "auto" uses the neighbor list from this many disk slots on.  Measured on CPU (float32, area fraction 0.6,
+# docs/performance.md): all pairs is faster only below N ~ 16-32, the list 4x faster at 64 and 20x at 256;
+# below 64 either costs well under a millisecond a step, and the tiny systems keep the all-pairs path.
+# (On a GPU the dense all-pairs loop is relatively cheaper; the crossover there is unmeasured.)
+AUTO_NEIGHBOR_MIN_N = 64
+# Verlet skin of the neighbor list [d]: rebuilds every ~skin / (4 v dt) steps against (1 + skin)^2 more pairs.
+DEFAULT_SKIN = 0.3
 
 
 @dataclass
@@ -62,23 +84,48 @@ class SimCarry:
     fault: jnp.ndarray
     fault_step: jnp.ndarray
     fault_disk: jnp.ndarray
+    neighbor_capacity: jnp.ndarray
+    neighbor_skin: jnp.ndarray
+    neighbors: Any = None
 
 
-def initial_carry(state: State, params: Params, integrator: str, t0=0.0, step0=0) -> SimCarry:
-    """The carry at the start of a run (zero dissipated and injected work)."""
+# SimCarry fields:
+#   neighbor_capacity  (2,) int32: (cell_capacity, max_neighbors) of the neighbor list, (0, 0) for all pairs;
+#                      kept in checkpoints so that a resumed run rebuilds a list of the same shapes
+#   neighbor_skin      the list's skin [d] (0 for all pairs)
+#   neighbors          the NeighborList (None for all pairs); not part of a checkpoint (SimulationResult.carry
+#                      has None here): it is rebuilt from the positions and neighbor_capacity
+
+
+def _neighbor_fields(neighbors, dtype):
+    if neighbors is None:
+        return jnp.zeros((2,), jnp.int32), jnp.zeros((), dtype)
+    return (jnp.array([neighbors.cell_capacity, neighbors.max_neighbors], jnp.int32),
+            jnp.asarray(neighbors.skin, dtype))
+
+
+def initial_carry(state: State, params: Params, integrator: str, t0=0.0, step0=0, neighbors=None) -> SimCarry:
+    """The carry at the start of a run (zero dissipated and injected work).
+
+    ``neighbors``: a :class:`sphere_md.neighbors.NeighborList` valid at ``state`` (from
+    :func:`sphere_md.neighbors.allocate`) to run with the O(N) pair loop, or None for all pairs.
+    """
     dtype = state.theta.dtype
     zero = jnp.zeros((), dtype)
-    return SimCarry(get_integrator(integrator).init(state, params, jnp.asarray(t0, dtype)),
+    kwargs = {} if neighbors is None else {"neighbors": neighbors}
+    capacity, skin = _neighbor_fields(neighbors, dtype)
+    return SimCarry(get_integrator(integrator).init(state, params, jnp.asarray(t0, dtype), **kwargs),
                     jnp.asarray(step0, jnp.int64 if jax.config.jax_enable_x64 else jnp.int32),
                     KahanSum(zero, zero), KahanSum(zero, zero),
-                    jnp.zeros((), jnp.int32), jnp.full((), -1, jnp.int32), jnp.full((), -1, jnp.int32))
+                    jnp.zeros((), jnp.int32), jnp.full((), -1, jnp.int32), jnp.full((), -1, jnp.int32),
+                    capacity, skin, neighbors)
 
 
 def observe(carry: SimCarry, params: Params, t, integrator: str, trajectory: bool = False) -> dict:
     """The recorded quantities at the carry's current state (one extra force evaluation, per record)."""
     state = get_integrator(integrator).to_state(carry.integrator, params)
     pos_vel = _embedded(state, params)
-    inter = interactions(*pos_vel, state.active, state.diameter, state.mass, params, t)
+    inter = interactions(*pos_vel, state.active, state.diameter, state.mass, params, t, carry.neighbors)
     ke = kinetic_energy(state)
     record = {
         "kinetic_energy": ke,
@@ -121,7 +168,8 @@ def _per_disk_leaves(tree, n):
 
 
 def scan_records(carry: SimCarry, params: Params, dt, t_start, *, integrator: str, n_records: int,
-            record_every: int, trajectory: bool = False, guards: bool = True, remat: bool = False):
+            record_every: int, trajectory: bool = False, guards: bool = True, remat: bool = False,
+            axis_name=None):
     """Advance ``n_records * record_every`` steps from ``carry``; return the new carry and the records.
 
     Pure and unjitted (differentiate it, vmap it, or jit it: :func:`advance` is its jitted form).
@@ -131,14 +179,25 @@ def scan_records(carry: SimCarry, params: Params, dt, t_start, *, integrator: st
     ``remat=True`` (static) wraps each step and each record in ``jax.checkpoint`` (nested remat): reverse mode
     then stores one carry per record plus one per step of the record being differentiated, not every step's
     intermediates, at the price of recomputing each step's forward twice.  Values are unchanged.
+    With a neighbor list in the carry (``carry.neighbors``) the list is rebuilt at the start, updated at the
+    start of every step and checked after it (module docstring); its ``overflow`` flag in the returned carry
+    says whether the chunk must be redone with a larger list.  ``axis_name`` (static): the name of the vmapped
+    member axis, so that the members of an ensemble agree on when to rebuild their lists.
     """
     integ = get_integrator(integrator)
 
     def one_step(c: SimCarry, _):
         t = t_start + c.step * dt
-        icarry, info = integ.step(c.integrator, params, t, dt)
+        nbrs = c.neighbors
+        if nbrs is None:
+            icarry, info = integ.step(c.integrator, params, t, dt)
+        else:
+            before = positions_of(integ, c.integrator, params)
+            active = integ.to_state(c.integrator, params).active
+            nbrs = nl.update(nbrs, before, active, params, axis_name)
+            icarry, info = integ.step(c.integrator, params, t, dt, neighbors=nbrs)
         new = SimCarry(icarry, c.step + 1, c.dissipated.add(info.dissipated_work), c.injected.add(info.injected_work),
-                       c.fault, c.fault_step, c.fault_disk)
+                       c.fault, c.fault_step, c.fault_disk, c.neighbor_capacity, c.neighbor_skin, nbrs)
         if guards:
             leaves = _per_disk_leaves(icarry, info.interactions.force.shape[0])
             code, disk = _guard(c, new, info, leaves)
@@ -156,6 +215,10 @@ def scan_records(carry: SimCarry, params: Params, dt, t_start, *, integrator: st
                 step=jnp.where(frozen, c.step, new.step),
                 dissipated=jax.tree_util.tree_map(lambda a, b: jnp.where(frozen, a, b), c.dissipated, new.dissipated),
                 injected=jax.tree_util.tree_map(lambda a, b: jnp.where(frozen, a, b), c.injected, new.injected))
+        if nbrs is not None:
+            # After the guard's freeze: a frozen step moved nothing, so it cannot flag the list.
+            after = positions_of(integ, new.integrator, params)
+            new = dataclasses.replace(new, neighbors=nl.check_step(nbrs, before, after, active, params))
         return new, None
 
     if remat:
@@ -167,11 +230,16 @@ def scan_records(carry: SimCarry, params: Params, dt, t_start, *, integrator: st
 
     if remat:
         one_record = jax.checkpoint(one_record)
+    if carry.neighbors is not None:
+        # A fresh build: the chunk then depends on the carry alone, not on the list's history (exact resume).
+        state = integ.to_state(carry.integrator, params)
+        carry = dataclasses.replace(carry, neighbors=nl.rebuild(
+            carry.neighbors, positions_of(integ, carry.integrator, params), state.active, params))
     return jax.lax.scan(one_record, carry, None, length=n_records)
 
 
 advance = jax.jit(scan_records, static_argnames=("integrator", "n_records", "record_every", "trajectory", "guards",
-                                                 "remat"))
+                                                 "remat", "axis_name"))
 advance.__doc__ = "Jitted :func:`scan_records` (one compilation per integrator, chunk length and record interval)."
 
 
@@ -184,6 +252,77 @@ def _observe_jit(carry, params, t, integrator, trajectory):
     return observe(carry, params, t, integrator, trajectory)
 
 
+# ------------------------------------------------------------------------------------- the neighbor list, host side
+def resolve_pairs(pairs: str, n_slots: int) -> str:
+    """"all" or "neighbor" for a ``pairs`` option ("auto": the list from AUTO_NEIGHBOR_MIN_N disk slots on)."""
+    if pairs not in PAIRS:
+        raise ValueError(f"pairs must be one of {', '.join(PAIRS)}, got {pairs!r}")
+    if pairs == "auto":
+        return "neighbor" if n_slots >= AUTO_NEIGHBOR_MIN_N else "all"
+    return pairs
+
+
+@functools.partial(jax.jit, static_argnames=("integrator", "batched"))
+def _positions_jit(integrator_carry, params, integrator, batched=False):
+    """(positions, active, diameter) of an integrator carry (each with a member axis when ``batched``)."""
+    integ = get_integrator(integrator)
+
+    def one(c, p):
+        state = integ.to_state(c, p)
+        return positions_of(integ, c, p), state.active, state.diameter
+
+    return jax.vmap(one)(integrator_carry, params) if batched else one(integrator_carry, params)
+
+
+def _with_list(carry: SimCarry, nbrs, batched: bool) -> SimCarry:
+    dtype = carry.neighbor_skin.dtype
+    capacity, skin = _neighbor_fields(nbrs, dtype)
+    if nbrs is not None:
+        skin = jnp.asarray(nbrs.skin, dtype)
+    if batched:
+        members = carry.neighbor_capacity.shape[0]
+        capacity = jnp.broadcast_to(capacity, (members, 2))
+        skin = jnp.broadcast_to(skin, (members,))
+    return dataclasses.replace(carry, neighbors=nbrs, neighbor_capacity=capacity, neighbor_skin=skin)
+
+
+def attach_neighbors(carry: SimCarry, params: Params, integrator: str, mode: str, skin: float = DEFAULT_SKIN,
+                     batched: bool = False) -> SimCarry:
+    """``carry`` with a neighbor list allocated at its positions (``mode`` "neighbor") or with none ("all").
+
+    Host side.  When the carry already names capacities (``neighbor_capacity``, e.g. from a checkpoint) the
+    list gets exactly those and the stored skin, so the resumed run has the shapes of the uninterrupted one.
+    ``batched``: the carry and params have a leading member axis (capacities shared by the members).
+    """
+    if mode == "all":
+        return _with_list(carry, None, batched)
+    pos, active, diameter = _positions_jit(carry.integrator, params, integrator, batched)
+    stored = np.asarray(carry.neighbor_capacity).reshape(-1, 2).max(axis=0)
+    if stored[1] > 0:
+        nbrs = nl.allocate(pos, active, diameter, params, skin=float(np.max(np.asarray(carry.neighbor_skin))),
+                           cell_capacity=int(stored[0]), max_neighbors=int(stored[1]))
+    else:
+        nbrs = nl.allocate(pos, active, diameter, params, skin=skin)
+    return _with_list(carry, nbrs, batched)
+
+
+def regrow_neighbors(before: SimCarry, overflowed: SimCarry, params: Params, integrator: str,
+                     batched: bool = False) -> SimCarry:
+    """The pre-chunk carry ``before`` with a list large enough for what the overflowed chunk met."""
+    pos, active, diameter = _positions_jit(before.integrator, params, integrator, batched)
+    return _with_list(before, nl.reallocate(overflowed.neighbors, pos, active, diameter, params), batched)
+
+
+def without_neighbors(carry: SimCarry) -> SimCarry:
+    """The checkpoint form of a carry: the list dropped (it is rebuilt on resume), its capacities kept."""
+    return dataclasses.replace(carry, neighbors=None)
+
+
+def overflowed(carry: SimCarry) -> bool:
+    """Whether the carry's neighbor list (any member's) overflowed during the last chunk (host sync)."""
+    return carry.neighbors is not None and bool(np.any(np.asarray(carry.neighbors.overflow)))
+
+
 @dataclasses.dataclass
 class SimulationResult:
     """What a run returns: the series (numpy, by contract.md name), the final State, and the status.
@@ -191,7 +330,7 @@ class SimulationResult:
     ``series['time']`` holds the record times; the other entries of ``series`` are the SERIES names (and,
     with ``trajectory=True``, ``trajectory_theta``/``trajectory_phi`` of shape (time, particle)).
     ``status`` is "complete", "running" (a checkpoint), or "failed: <why>".  ``carry`` is the exact
-    checkpoint from which :func:`simulate` can continue.
+    checkpoint from which :func:`simulate` can continue (without its neighbor list, which a continuation rebuilds).
     """
 
     series: dict
@@ -201,6 +340,7 @@ class SimulationResult:
     options: dict
     carry: SimCarry | None = None
     fault: dict | None = None
+    neighbor_stats: dict | None = None
 
 
 def choose_chunk(n_records: int, target: int) -> int:
@@ -215,7 +355,8 @@ def choose_chunk(n_records: int, target: int) -> int:
 def simulate(params: Params, state: State, *, steps: int = 10000, dt: float = 1e-3, record_every: int = 100,
              integrator: str = "verlet", t0: float = 0.0, trajectory: bool = False, guards: bool = True,
              chunk_steps: int = 20000, callback: Callable[[SimulationResult], Any] | None = None,
-             carry: SimCarry | None = None, previous: dict | None = None) -> SimulationResult:
+             carry: SimCarry | None = None, previous: dict | None = None, pairs: str = "auto",
+             skin: float = DEFAULT_SKIN) -> SimulationResult:
     """Integrate ``state`` for ``steps`` steps of ``dt``, recording every ``record_every`` steps.
 
     Records at t0 and after every ``record_every`` steps: kinetic, potential (gravity + contact + wall),
@@ -224,6 +365,11 @@ def simulate(params: Params, state: State, *, steps: int = 10000, dt: float = 1e
     ``callback(result_so_far)`` is called after each chunk (progress, checkpoints).  To continue a run pass
     the checkpoint ``carry`` and the ``previous`` series of the result it came from.
     ``params`` and ``state`` should share one float dtype (float32 by default, float64 with jax x64).
+    ``pairs``: "all" (the N^2 pair loop), "neighbor" (the O(N) neighbor list with Verlet ``skin`` [d]) or "auto"
+    (the faster of the two for this N: the list from AUTO_NEIGHBOR_MIN_N disks on); results agree to round-off.
+    The choice made is ``result.options["pairs"]``; ``result.neighbor_stats["redone_chunks"]`` counts the
+    chunks redone after a neighbor-list overflow, ``["builds"]`` the list's builds (one per chunk and one per
+    rebuild) during this call (diagnostics only: not written to files, so a resumed run's file stays equal).
     """
     if steps % record_every:
         raise ValueError(f"steps ({steps}) must be a multiple of record_every ({record_every})")
@@ -231,23 +377,39 @@ def simulate(params: Params, state: State, *, steps: int = 10000, dt: float = 1e
     given_params = params
     params = params.astype(dtype)
     n_records = steps // record_every
-    options = dict(steps=steps, dt=dt, record_every=record_every, integrator=integrator, t0=t0)
+    mode = resolve_pairs(pairs, int(state.theta.shape[-1]))
+    options = dict(steps=steps, dt=dt, record_every=record_every, integrator=integrator, t0=t0, pairs=mode)
+    stats = dict(redone_chunks=0, builds=0)
     if carry is None:
-        carry = _initial_carry_jit(state, params, integrator, t0)
+        nbrs = None
+        if mode == "neighbor":
+            pos, _ = _embedded(state, params)
+            nbrs = nl.allocate(pos, state.active, state.diameter, params, skin=skin)
+        carry = _initial_carry_jit(state, params, integrator, t0, neighbors=nbrs)
         first = jax.device_get(_observe_jit(carry, params, jnp.asarray(t0, dtype), integrator, trajectory))
         series = {k: [np.asarray(v)[None]] for k, v in first.items()}
         series["time"] = [np.array([t0])]
     else:
         series = {k: [np.asarray(v)] for k, v in previous.items()}
+        carry = attach_neighbors(carry, params, integrator, mode, skin)
     done_records = int(carry.step) // record_every
     chunk = choose_chunk(n_records, max(1, chunk_steps // record_every))
     dt_arr, t0_arr = jnp.asarray(dt, dtype), jnp.asarray(t0, dtype)
     status = "complete"
     fault = None
     while done_records < n_records:
-        carry, records = advance(carry, params, dt_arr, t0_arr, integrator=integrator, n_records=chunk,
+        before = carry
+        carry, records = advance(before, params, dt_arr, t0_arr, integrator=integrator, n_records=chunk,
                                  record_every=record_every, trajectory=trajectory, guards=guards)
+        while overflowed(carry):
+            # Redo the chunk from its start with a larger list: a contact is never dropped.
+            before = regrow_neighbors(before, carry, params, integrator)
+            stats["redone_chunks"] += 1
+            carry, records = advance(before, params, dt_arr, t0_arr, integrator=integrator, n_records=chunk,
+                                     record_every=record_every, trajectory=trajectory, guards=guards)
         records = jax.device_get(records)
+        if carry.neighbors is not None:
+            stats["builds"] += int(carry.neighbors.n_builds) - int(before.neighbors.n_builds)
         steps_of_records = (done_records + 1 + np.arange(chunk)) * record_every
         fault_code = int(carry.fault)
         keep = chunk
@@ -263,11 +425,12 @@ def simulate(params: Params, state: State, *, steps: int = 10000, dt: float = 1e
             status = f"failed: {FAULTS[fault_code]} at step {fault['step']} (disk {fault['disk']})"
             break
         if callback is not None and done_records < n_records:
-            callback(_result(series, carry, params, given_params, integrator, "running", options, None))
-    return _result(series, carry, params, given_params, integrator, status, options, fault)
+            callback(_result(series, carry, params, given_params, integrator, "running", options, None, stats))
+    return _result(series, carry, params, given_params, integrator, status, options, fault, stats)
 
 
-def _result(series, carry, params, given_params, integrator, status, options, fault) -> SimulationResult:
+def _result(series, carry, params, given_params, integrator, status, options, fault, stats=None) -> SimulationResult:
     joined = {k: np.concatenate(v) for k, v in series.items()}
     final = jax.device_get(get_integrator(integrator).to_state(carry.integrator, params))
-    return SimulationResult(joined, final, status, given_params, dict(options), carry, fault)
+    return SimulationResult(joined, final, status, given_params, dict(options), without_neighbors(carry), fault,
+                            dict(stats or {}))

@@ -75,6 +75,9 @@ def add_run_options(parser: argparse.ArgumentParser):
     g.add_argument("--force", action="store_true",
                    help="run past the accuracy checks (dt > t_c/10, dense packing) with a warning")
     g.add_argument("--x64", action="store_true", help="double precision (default float32)")
+    g.add_argument("--pairs", choices=("auto", "all", "neighbor"), default="auto",
+                   help="contact pair loop: all N^2 pairs, an O(N) neighbor list, or auto (default: the list from "
+                        "64 disks on, where it is faster; docs/performance.md); results agree to round-off")
     g.add_argument("--progress", dest="progress", action="store_true", default=None,
                    help="show a progress bar (default: when stderr is a terminal)")
     g.add_argument("--no-progress", dest="progress", action="store_false")

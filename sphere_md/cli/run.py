@@ -180,7 +180,7 @@ def check_version(attrs, where: str):
 RUN_RESUME_OPTIONS = ("radius", "n", "latitude", "band_width", "k_n", "gamma_n", "gamma_s", "mu", "wall_restitution",
                       "gravity", "drive_amplitude", "drive_frequency", "flat", "integrator", "clamp_normal",
                       "contact_law", "ablation", "zero_momentum", "steps", "dt", "record_every", "seed", "speed",
-                      "x64", "trajectory", "checkpoint_every")
+                      "x64", "trajectory", "checkpoint_every", "pairs")
 _NOT_CARRIED = ("status", "wall_time_s", "sphere_md_version", "jax_version", "jaxlib_version", "jax_md_version")
 
 
@@ -190,6 +190,7 @@ def _new_run(args):
 
     from sphere_md.initial import MAX_AREA_FRACTION, random_state
     from sphere_md.integrators import available
+    from sphere_md.simulation import resolve_pairs
     from sphere_md.validation import validate_all, validate_params
 
     if args.out is None:
@@ -218,10 +219,11 @@ def _new_run(args):
         state = random_state(params, n, seed=args.seed, speed=args.speed, zero_momentum=args.zero_momentum,
                              dtype=dtype, max_area_fraction=0.9 if args.force else MAX_AREA_FRACTION)
     attrs = run_attrs(args)
+    attrs["pairs"] = resolve_pairs(args.pairs, n)  # the choice made, so that a resumed run makes the same
     attrs.update(kind="run", n=n, latitude=latitude, init=args.init or "none", trajectory=int(args.trajectory),
                  band_width=2 * radius * math.radians(latitude), checkpoint_every=every)
     run = dict(steps=steps, dt=dt, record_every=record_every, integrator=args.integrator, trajectory=args.trajectory,
-               chunk_steps=every)
+               chunk_steps=every, pairs=attrs["pairs"])
     return params, state, attrs, run, None, None, args.out
 
 
@@ -277,7 +279,8 @@ def _resumed_run(args):
                               f"(step {int(carry.step)})")
     attrs = {k: v for k, v in a.items() if not ckpt.is_checkpoint_attr(k) and k not in _NOT_CARRIED}
     run = dict(steps=int(a["steps"]), dt=float(a["dt"]), record_every=int(a["record_every"]), integrator=integrator,
-               trajectory=bool(int(a["trajectory"])), chunk_steps=int(a["checkpoint_every"]))
+               trajectory=bool(int(a["trajectory"])), chunk_steps=int(a["checkpoint_every"]),
+               pairs=str(a.get("pairs", "all")))
     return params, state, attrs, run, carry, previous, out
 
 

@@ -93,7 +93,7 @@ def _resume_values(ds) -> dict:
     values = {k: a.get(k) for k in ("k_n", "gamma_n", "gamma_s", "mu", "wall_restitution", "gravity", "drive_amplitude",
                                     "drive_frequency", "flat", "integrator", "clamp_normal", "contact_law", "ablation",
                                     "zero_momentum", "steps", "dt", "record_every", "seed", "speed", "x64",
-                                    "trajectory", "checkpoint_every", "replicas")}
+                                    "trajectory", "checkpoint_every", "replicas", "pairs")}
     values["latitude"] = a.get("latitude")
     values["band_width"] = a.get("band_width")
     return values
@@ -188,7 +188,8 @@ def sweep_command(args) -> int:
                                      record_every=args.record_every, integrator=args.integrator, speed=args.speed,
                                      zero_momentum=args.zero_momentum, band_width=args.band_width,
                                      trajectory=args.trajectory, chunk_steps=every, force=args.force,
-                                     dtype=jnp.float64 if args.x64 else jnp.float32, callback=on_chunk)
+                                     dtype=jnp.float64 if args.x64 else jnp.float32, callback=on_chunk,
+                                     pairs=args.pairs)
         except Stop as stop:
             partial = stop.args[0]
             partial.attrs["status"] = "interrupted"

@@ -2,9 +2,14 @@
 
 An :class:`Integrator` is a named triple of pure functions over an integrator-specific carry (a pytree):
 
-    carry = init(state, params, t)                      # from a State at time t
-    carry, info = step(carry, params, t, dt)            # advance t -> t + dt
+    carry = init(state, params, t, neighbors=None)      # from a State at time t
+    carry, info = step(carry, params, t, dt, neighbors=None)   # advance t -> t + dt
     state = to_state(carry, params)                     # back to a State (theta, phi, v_theta, v_phi)
+    pos = positions(carry, params)                      # embedded positions (N, 3), for the neighbor list
+
+``neighbors`` is None (all pairs) or a :class:`sphere_md.neighbors.NeighborList` that the caller keeps valid
+for the step's force evaluations; the integrator only passes it to :func:`sphere_md.forces.interactions`.
+``positions`` is optional (default: through ``to_state`` and the embedding).
 
 ``info`` is a :class:`StepInfo`: the work done by the dissipative forces and by the driven wall during the
 step (integrated with the same quadrature the scheme uses for the forces, from the forces' own power, never
@@ -33,6 +38,17 @@ class Integrator(NamedTuple):
     init: Callable
     step: Callable
     to_state: Callable
+    positions: Callable | None = None
+
+
+def positions_of(integrator: Integrator, carry, params):
+    """Embedded positions (N, 3) of an integrator's carry (unit normals; (x, y, 0) on the strip)."""
+    if integrator.positions is not None:
+        return integrator.positions(carry, params)
+    from sphere_md.space import to_embedded
+
+    state = integrator.to_state(carry, params)
+    return to_embedded(state.theta, state.phi, state.v_theta, state.v_phi, params.radius, params.flat)[0]
 
 
 _REGISTRY: dict[str, Callable[[], Integrator]] = {}

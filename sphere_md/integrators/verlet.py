@@ -88,20 +88,29 @@ def coordinate_drift(n, v, a, radius, dt):
     return n_new, v_new, a_new
 
 
-def _evaluate(pos, vel, carry, params, t):
-    return interactions(pos, vel, carry.active, carry.diameter, carry.mass, params, t)
+def _evaluate(pos, vel, carry, params, t, neighbors):
+    return interactions(pos, vel, carry.active, carry.diameter, carry.mass, params, t, neighbors)
 
 
-def init(state: State, params: Params, t=0.0) -> VerletCarry:
+def init(state: State, params: Params, t=0.0, neighbors=None) -> VerletCarry:
+    """The carry at ``state``: embedded position and velocity, and the acceleration and powers there.
+
+    ``neighbors``: a neighbor list valid at ``state`` (None = all pairs), passed to the forces.
+    """
     pos, vel = to_embedded(state.theta, state.phi, state.v_theta, state.v_phi, params.radius, params.flat)
     carry = VerletCarry(pos, vel, jnp.zeros_like(vel), jnp.zeros((), pos.dtype), jnp.zeros((), pos.dtype),
                         state.active, state.diameter, state.mass)
-    inter = _evaluate(pos, vel, carry, params, t)
+    inter = _evaluate(pos, vel, carry, params, t, neighbors)
     return VerletCarry(pos, vel, inter.force / state.mass[..., None], inter.dissipated_power,
                        inter.injected_power, state.active, state.diameter, state.mass)
 
 
-def step(carry: VerletCarry, params: Params, t, dt):
+def step(carry: VerletCarry, params: Params, t, dt, neighbors=None):
+    """One kick-drift-kick step t -> t + dt (module docstring).
+
+    ``neighbors``: a neighbor list valid at the positions after the drift (None = all pairs); the run loop
+    keeps it valid (:mod:`sphere_md.neighbors`: skin / 4 rule).
+    """
     v_half = carry.vel + 0.5 * dt * carry.accel
     if params.flat:
         period = 2 * jnp.pi * params.radius
@@ -113,7 +122,7 @@ def step(carry: VerletCarry, params: Params, t, dt):
     else:
         pos, v_half, accel_old = geodesic_drift(carry.pos, v_half, carry.accel, params.radius, dt)
     v_pred = v_half + 0.5 * dt * accel_old
-    inter = _evaluate(pos, v_pred, carry, params, t + dt)
+    inter = _evaluate(pos, v_pred, carry, params, t + dt, neighbors)
     accel = inter.force / carry.mass[..., None]
     vel = v_half + 0.5 * dt * accel
     info = StepInfo(0.5 * dt * (carry.dissipated_power + inter.dissipated_power),
@@ -121,6 +130,12 @@ def step(carry: VerletCarry, params: Params, t, dt):
     new = VerletCarry(pos, vel, accel, inter.dissipated_power, inter.injected_power,
                       carry.active, carry.diameter, carry.mass)
     return new, info
+
+
+def positions(carry: VerletCarry, params: Params):
+    """Embedded positions (N, 3) of the carry, where the forces are evaluated (for the neighbor list)."""
+    del params
+    return carry.pos
 
 
 def to_state(carry: VerletCarry, params: Params) -> State:
@@ -131,4 +146,4 @@ def to_state(carry: VerletCarry, params: Params) -> State:
 @register("verlet")
 def velocity_verlet() -> Integrator:
     """The geodesic velocity Verlet integrator (the default)."""
-    return Integrator("verlet", init, step, to_state)
+    return Integrator("verlet", init, step, to_state, positions)

@@ -1,0 +1,475 @@
+"""O(N) neighbor lists for the band (sphere or strip), and the pair loop over them.
+
+The list is a cell list of our own (jax-md's ``partition.neighbor_list`` wants a concrete box, while our
+radius is a traced leaf that differs between the members of a vmapped ensemble).  Cells live on a flat chart
+of the band whose distances never exceed the geodesic ones, so that a pair closer than the cutoff always sits
+in neighbouring cells:
+
+* sphere: X = R (theta - theta_top) (meridional arc) and Y = R sin(theta_min') phi, periodic with period
+  2 pi R sin(theta_min'), where theta_min' = theta_top - cutoff / R is the top parallel moved poleward by a
+  margin.  On the sphere ds^2 = R^2 dtheta^2 + R^2 sin^2(theta) dphi^2, which is >= dX^2 + dY^2 wherever
+  sin(theta) >= sin(theta_min'), i.e. for theta in [theta_min', pi - theta_min'] (the band is symmetric).  A
+  geodesic shorter than the cutoff between two centres of the band stays within cutoff / 2 of one of its ends,
+  hence inside that zone even if it bulges out of the band (or one centre is up to cutoff / 2 outside it);
+  its chart length, and so the chart distance of its ends, is at most its geodesic length.
+* strip: the chart is (x, y) itself (X = R L - y across, Y = x along the band, periodic with length 2 pi R).
+
+Cells are at least the cutoff wide in both chart directions, so the 3 x 3 block of cells around a disk's cell
+holds every disk closer than the cutoff (across the periodic phi = 0 / 2 pi seam as well; across X the grid
+is not periodic and disks outside the band are clipped into the edge row, which keeps neighbouring rows
+neighbouring).  The grid dimensions (nx, ny) are static: :func:`allocate` picks them on the host from the
+smallest band of all members, so every member's cells are at least the cutoff wide; :func:`update` checks it
+again for the values it is given (and flags ``overflow`` if not).
+
+Build: positions -> cell ids -> argsort (cell starts and counts) -> per disk, the candidates of the 3 x 3
+cells (``cell_capacity`` slots each) -> exact geodesic-distance filter (:func:`sphere_md.space.pair_geometry`)
+with cutoff = d_max + skin -> a dense (N, K) index array, fill value N (jax-md's Dense convention), in cell
+order; each pair appears in both rows (a full, symmetric list, so the pair loop needs no scatter).  The
+``overflow`` flag is set (and stays set) when a cell holds more than ``cell_capacity`` disks, a disk has more
+than K neighbours, or the grid is too fine for the band: the caller MUST check it after a chunk of steps and,
+if set, re-allocate (:func:`reallocate`) and redo the chunk.  Pairs are never dropped silently.
+
+Verlet skin: the list keeps the positions of its last build.  The run loop
+(:func:`sphere_md.simulation.scan_records`) calls :func:`update` at the start of every step, which rebuilds
+(``lax.cond``) only when some active disk has moved more than skin / 4 along the sphere since the last build
+(or the active mask changed), and :func:`check_step` after the step, which flags ``overflow`` if some disk
+moved more than skin / 4 within that one step.  So at every force evaluation of the step each disk is within
+skin / 4 + skin / 4 = skin / 2 of its reference position, and by the triangle inequality a pair closer than
+d_max then was closer than d_max + skin = cutoff at the build: it is in the list.  (The rule is skin / 4, not
+the textbook skin / 2, because the list is updated at the start of a step, before the disks move.)  A step
+that moves a disk further is flagged like a capacity overflow; :func:`reallocate` then widens the skin.
+Inactive disks are put in a sentinel cell: they are no one's candidate and their rows are empty.
+
+Under ``jax.vmap`` a ``lax.cond`` with a batched predicate runs both branches (a rebuild every step).  Pass
+``axis_name`` (the one given to ``jax.vmap``) to :func:`update`: the members then agree (any member moved too
+far -> all rebuild) and the predicate is unbatched, so a step costs only the displacement check.  Capacities
+(cell_capacity, K) are static and shared by all members.
+
+Units: lengths in disk diameters d, positions as in :mod:`sphere_md.space` (unit normals on the sphere,
+(x, y, 0) on the strip).
+
+The pair loop over a list is :func:`neighbor_pairs`; :func:`sphere_md.forces.interactions` calls it when
+given ``neighbors=`` (and :func:`sphere_md.forces.all_pairs` otherwise), so every integrator and the
+recording share one force evaluation.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from sphere_md._pytree import dataclass, static_field
+from sphere_md.forces import contact_pair_terms
+from sphere_md.params import Params, theta_bounds
+from sphere_md.space import angles_of
+
+# Cells are made this much wider than the cutoff, so that round-off in the cell index (float32 theta, phi)
+# can never separate a pair closer than the cutoff by two cells.
+_CELL_SAFETY = 1.0 + 1e-3
+# A rebuild when a disk has moved this fraction of the skin since the last build, and an overflow when a disk
+# moves more than this fraction within one step (see the module docstring: 2 x 1/4 = 1/2 of the skin each side).
+REBUILD_FRACTION = 0.25
+
+
+@dataclass
+class NeighborList:
+    """A dense, symmetric neighbor list (per system; under vmap every leaf gets a leading member axis).
+
+    idx            (N, K) int32: the neighbours j of disk i (geodesic distance < cutoff at the last build),
+                   padded with N
+    reverse        (N, K) int32: the slot of i in row idx[i, k] (so power[j, reverse] is the partner's side
+                   of the pair); 0 in padding slots
+    reference      (N, 3): positions at the last build
+    active         (N,) bool: the active mask at the last build
+    cutoff         d_max + skin [d], the list's radius
+    skin           [d]; a rebuild happens when an active disk has moved more than skin / 4
+    overflow       bool, sticky: some build exceeded a capacity (or the grid was too fine), or a disk moved more
+                   than skin / 4 in one step: re-allocate and redo
+    n_builds       number of builds since allocation (int32)
+    max_occupancy  the largest cell occupancy seen at any build (exact, also when over capacity)
+    max_count      the largest number of neighbours of a disk seen at any build (exact unless a cell overflowed)
+    max_step       the largest displacement of a disk within one step seen by :func:`check_step` [d] (R times the
+                   chord of the unit normals on the sphere, <= the geodesic; the distance on the strip)
+    cell_capacity  static: slots per cell
+    grid           static: (nx, ny), cells across the band (theta) and along it (phi)
+    """
+
+    idx: jnp.ndarray
+    reverse: jnp.ndarray
+    reference: jnp.ndarray
+    active: jnp.ndarray
+    cutoff: jnp.ndarray
+    skin: jnp.ndarray
+    overflow: jnp.ndarray
+    n_builds: jnp.ndarray
+    max_occupancy: jnp.ndarray
+    max_count: jnp.ndarray
+    max_step: jnp.ndarray
+    cell_capacity: int = static_field(default=1)
+    grid: tuple = static_field(default=(1, 1))
+
+    @property
+    def max_neighbors(self) -> int:
+        """K, the static number of neighbour slots per disk."""
+        return self.idx.shape[-1]
+
+
+# --- the chart and the cells -----------------------------------------------------------------------------
+
+def _chart_margin_sin(params: Params, cutoff):
+    """sin(theta_min') with theta_min' = theta_top - cutoff / R (clamped at the pole): the chart's phi scale."""
+    theta_top, _ = theta_bounds(params)
+    return jnp.sin(jnp.clip(theta_top - cutoff / params.radius, 0.0, jnp.pi / 2))
+
+
+def _chart_extents(params: Params, cutoff):
+    """Chart lengths of the band [d]: across (2 R L) and around (2 pi R sin(theta_min'), strip 2 pi R)."""
+    across = 2.0 * params.radius * params.latitude
+    around = 2.0 * jnp.pi * params.radius
+    if not params.flat:
+        around = around * _chart_margin_sin(params, cutoff)
+    return across, around
+
+
+def grid_for(params: Params, cutoff: float) -> tuple[int, int]:
+    """Static (nx, ny) for the band(s) of ``params`` (host; leaves may be arrays over ensemble members).
+
+    The smallest band decides, so every member's cells are at least ``cutoff`` (times a round-off safety
+    factor) wide in both chart directions.
+    """
+    across, around = _chart_extents(params, jnp.asarray(cutoff))
+    width = cutoff * _CELL_SAFETY
+    nx = max(1, math.floor(float(np.min(np.asarray(across))) / width))
+    ny = max(1, math.floor(float(np.min(np.asarray(around))) / width))
+    return nx, ny
+
+
+def _grid_ok(params: Params, cutoff, grid):
+    """Traced check that this band's cells are at least the cutoff wide (always true for 1 or 2 cells)."""
+    nx, ny = grid
+    across, around = _chart_extents(params, cutoff)
+    ok = jnp.asarray(True)
+    if nx > 2:
+        ok = ok & (across / nx >= cutoff)
+    if ny > 2:
+        ok = ok & (around / ny >= cutoff)
+    return ok
+
+
+def _cell_coordinates(pos, params: Params, grid):
+    """Integer cell coordinates (ix across, iy around) of each disk, each (N,) int32."""
+    nx, ny = grid
+    theta_top, theta_bot = theta_bounds(params)
+    if params.flat:
+        theta = jnp.pi / 2 - pos[..., 1] / params.radius
+        phi = pos[..., 0] / params.radius
+    else:
+        theta, phi = angles_of(pos)
+    fx = (theta - theta_top) / (theta_bot - theta_top)
+    fy = jnp.mod(phi, 2 * jnp.pi) / (2 * jnp.pi)
+    ix = jnp.clip(jnp.floor(fx * nx), 0, nx - 1).astype(jnp.int32)
+    iy = jnp.clip(jnp.floor(fy * ny), 0, ny - 1).astype(jnp.int32)
+    return ix, iy
+
+
+def _stencil(grid):
+    """Static offsets (ox, oy) of the neighbouring cells, without duplicates when ny < 3."""
+    _, ny = grid
+    oys = (-1, 0, 1) if ny >= 3 else tuple(range(ny))
+    return [(ox, oy) for ox in (-1, 0, 1) for oy in oys]
+
+
+def _cells(pos, active, params: Params, grid):
+    """Cell of each disk (inactive ones in the sentinel cell nx * ny), the sort order, starts and counts."""
+    nx, ny = grid
+    n_cells = nx * ny
+    ix, iy = _cell_coordinates(pos, params, grid)
+    cell = jnp.where(active, ix * ny + iy, n_cells).astype(jnp.int32)
+    order = jnp.argsort(cell, stable=True).astype(jnp.int32)
+    # Cell starts by binary search in the sorted ids (a cumsum of the counts is quadratic on XLA's CPU backend).
+    bounds = jnp.searchsorted(cell[order], jnp.arange(n_cells + 2, dtype=jnp.int32)).astype(jnp.int32)
+    starts = bounds[:-1]
+    counts = bounds[1:] - bounds[:-1]
+    return ix, iy, order, starts, counts
+
+
+def _candidates(pos, active, params: Params, grid, cell_capacity):
+    """Per disk, the disks of its 3 x 3 cells: (cand (N, S * C) int32, valid (N, S * C), max occupancy)."""
+    nx, ny = grid
+    n = pos.shape[0]
+    ix, iy, order, starts, counts = _cells(pos, active, params, grid)
+    stencil = _stencil(grid)
+    ox = jnp.array([o[0] for o in stencil], jnp.int32)
+    oy = jnp.array([o[1] for o in stencil], jnp.int32)
+    cx = ix[:, None] + ox[None, :]
+    cy = jnp.mod(iy[:, None] + oy[None, :], ny)
+    inside = (cx >= 0) & (cx < nx)
+    cell = jnp.where(inside, cx * ny + cy, 0)
+    count = jnp.where(inside, counts[cell], 0)                                      # (N, S)
+    slot = jnp.arange(cell_capacity, dtype=jnp.int32)
+    valid = (slot[None, None, :] < count[:, :, None]) & active[:, None, None]      # (N, S, C)
+    where = jnp.clip(starts[cell][:, :, None] + slot[None, None, :], 0, n - 1)
+    cand = order[where]
+    max_occupancy = jnp.max(counts[:-1], initial=0)
+    return cand.reshape(n, -1), valid.reshape(n, -1), max_occupancy
+
+
+def _chord_threshold(params: Params, distance, dtype, widen: bool = True):
+    """Squared chord |n_i - n_j|^2 (sphere, unit normals) or squared distance (strip) equivalent to ``distance``.
+
+    The geodesic distance s = 2 R asin(chord / 2) grows monotonically with the chord of the unit normals, so
+    s < distance  <=>  chord^2 < (2 sin(distance / 2R))^2 (every pair when distance >= pi R): the same test as
+    pair_geometry's atan2 without its cost.  The threshold is moved by a few round-off units (the relative
+    error of a squared chord of nearby points is ~ eps R / distance): outward when ``widen`` (a neighbour is
+    never lost to rounding), inward otherwise (a rebuild is never missed).
+    """
+    eps = float(jnp.finfo(dtype).eps)
+    sign = 1.0 if widen else -1.0
+    if params.flat:
+        return distance * distance * (1.0 + sign * 64 * eps)
+    half_angle = jnp.minimum(0.5 * distance / params.radius, 0.5 * jnp.pi)
+    chord = 2.0 * jnp.sin(half_angle)
+    tolerance = 64 * eps * jnp.maximum(1.0, params.radius / distance)
+    return jnp.where(half_angle >= 0.5 * jnp.pi, 5.0 if widen else 4.0, chord * chord * (1.0 + sign * tolerance))
+
+
+def _squared_chord(pos_i, pos_j, params: Params):
+    """|n_i - n_j|^2 on the sphere; on the strip the squared minimum-image distance (x periodic) [d^2 there]."""
+    delta = pos_j - pos_i
+    if params.flat:
+        period = 2 * jnp.pi * params.radius
+        dx = delta[..., 0] - period * jnp.round(delta[..., 0] / period)
+        return dx * dx + delta[..., 1] * delta[..., 1]
+    return jnp.sum(delta * delta, axis=-1)
+
+
+def _close_candidates(pos, active, params: Params, grid, cell_capacity, cutoff):
+    """Candidates and the mask of those that are true neighbours (j != i, geodesic distance < cutoff)."""
+    n = pos.shape[0]
+    cand, valid, max_occupancy = _candidates(pos, active, params, grid, cell_capacity)
+    close2 = _squared_chord(pos[:, None, :], pos[cand], params) < _chord_threshold(params, cutoff, pos.dtype)
+    close = valid & close2 & (cand != jnp.arange(n, dtype=jnp.int32)[:, None])
+    return cand, close, max_occupancy
+
+
+def _reverse_slots(idx):
+    """For each slot (i, k) with j = idx[i, k], the slot k' of i in row j (0 where none or padding)."""
+    n = idx.shape[0]
+    j = jnp.where(idx < n, idx, 0)
+    match = idx[j] == jnp.arange(n, dtype=idx.dtype)[:, None, None]              # (N, K, K)
+    return jnp.argmax(match, axis=-1).astype(jnp.int32)
+
+
+def _build(pos, active, params: Params, cutoff, grid, cell_capacity, max_neighbors):
+    """One build: (idx, reverse, overflow, max_occupancy, max_count) at these positions."""
+    n = pos.shape[0]
+    cand, close, max_occupancy = _close_candidates(pos, active, params, grid, cell_capacity, cutoff)
+    # Compaction: sort each row's candidate ids with the rejected ones replaced by N and keep the first K
+    # (cheaper than a scatter on XLA's CPU backend; the rows come out sorted by neighbour index).
+    count = jnp.sum(close, axis=1, dtype=jnp.int32)
+    idx = jnp.sort(jnp.where(close, cand, n), axis=1)[:, :max_neighbors]
+    if idx.shape[1] < max_neighbors:
+        idx = jnp.pad(idx, ((0, 0), (0, max_neighbors - idx.shape[1])), constant_values=n)
+    max_count = jnp.max(count, initial=0)
+    overflow = (max_occupancy > cell_capacity) | (max_count > max_neighbors) | ~_grid_ok(params, cutoff, grid)
+    return idx, _reverse_slots(idx), overflow, max_occupancy.astype(jnp.int32), max_count.astype(jnp.int32)
+
+
+# --- the public API --------------------------------------------------------------------------------------
+
+def rebuild(nbrs: NeighborList, pos, active, params: Params) -> NeighborList:
+    """Rebuild the list at ``pos`` now (jit/scan-safe); ``overflow`` is or-ed with this build's."""
+    idx, reverse, overflow, occupancy, count = _build(pos, active, params, nbrs.cutoff, nbrs.grid,
+                                                      nbrs.cell_capacity, nbrs.max_neighbors)
+    return NeighborList(idx, reverse, pos, active, nbrs.cutoff, nbrs.skin, nbrs.overflow | overflow,
+                        nbrs.n_builds + 1, jnp.maximum(nbrs.max_occupancy, occupancy),
+                        jnp.maximum(nbrs.max_count, count), nbrs.max_step, nbrs.cell_capacity, nbrs.grid)
+
+
+def needs_rebuild(nbrs: NeighborList, pos, active, params: Params):
+    """True when an active disk has moved more than skin / 4 (geodesic) since the last build, or the mask changed."""
+    # chord > threshold <=> geodesic > skin / 4 (monotone); the threshold errs on the early side.
+    moved2 = _squared_chord(nbrs.reference, pos, params)
+    limit2 = _chord_threshold(params, REBUILD_FRACTION * nbrs.skin, pos.dtype, widen=False)
+    return jnp.any(active & (moved2 > limit2)) | jnp.any(active != nbrs.active)
+
+
+def update(nbrs: NeighborList, pos, active, params: Params, axis_name=None) -> NeighborList:
+    """The list for ``pos``: itself if no disk moved more than skin / 4, else a rebuild (``lax.cond``).
+
+    jit-, scan- and vmap-safe.  Under ``jax.vmap(..., axis_name=name)`` pass ``axis_name=name``: the members
+    then rebuild together and the cond stays a real branch (see the module docstring).
+    """
+    need = needs_rebuild(nbrs, pos, active, params)
+    if axis_name is not None:
+        need = jax.lax.psum(need.astype(jnp.int32), axis_name) > 0
+    return jax.lax.cond(need, lambda: rebuild(nbrs, pos, active, params), lambda: nbrs)
+
+
+def check_step(nbrs: NeighborList, before, after, active, params: Params) -> NeighborList:
+    """Flag ``overflow`` if an active disk moved more than skin / 4 from ``before`` to ``after`` (one step).
+
+    Such a step could bring a pair that is not in the list into contact (module docstring); the caller redoes
+    the chunk with :func:`reallocate`, which widens the skin to cover ``max_step``.
+    """
+    moved2 = jnp.where(active, _squared_chord(before, after, params), 0.0)
+    limit2 = _chord_threshold(params, REBUILD_FRACTION * nbrs.skin, after.dtype, widen=False)
+    scale = 1.0 if params.flat else params.radius
+    step = scale * jnp.sqrt(jnp.max(moved2, initial=0.0))
+    return dataclasses.replace(nbrs, overflow=nbrs.overflow | jnp.any(moved2 > limit2),
+                               max_step=jnp.maximum(nbrs.max_step, step.astype(nbrs.max_step.dtype)))
+
+
+def _ensemble_params(params: Params, members: int) -> Params:
+    """params with every leaf broadcast to (members,), for vmapping over members."""
+    from sphere_md.params import LEAF_NAMES
+
+    changes = {k: jnp.broadcast_to(jnp.asarray(getattr(params, k)), (members,)) for k in LEAF_NAMES}
+    return dataclasses.replace(params, **changes)
+
+
+def _maybe_vmap(fn, batched):
+    return jax.vmap(fn) if batched else fn
+
+
+# Module-level jitted pieces of allocate (static: grid, capacities, batching), so that allocating again for the
+# same shapes (a resumed run, a redone chunk, an ensemble) compiles nothing.
+@functools.partial(jax.jit, static_argnames=("grid", "batched"))
+def _max_occupancy(pos, active, params, grid, batched):
+    return _maybe_vmap(lambda p, a, q: _cells(p, a, q, grid)[4][:-1].max(initial=0), batched)(pos, active, params)
+
+
+@functools.partial(jax.jit, static_argnames=("grid", "cell_capacity", "batched"))
+def _max_count(pos, active, params, cutoff, grid, cell_capacity, batched):
+    def one(p, a, q):
+        return jnp.max(jnp.sum(_close_candidates(p, a, q, grid, cell_capacity, cutoff.astype(p.dtype))[1], 1),
+                       initial=0)
+
+    return _maybe_vmap(one, batched)(pos, active, params)
+
+
+@functools.partial(jax.jit, static_argnames=("grid", "cell_capacity", "max_neighbors", "batched"))
+def _fresh(pos, active, params, cutoff, skin, grid, cell_capacity, max_neighbors, batched):
+    def one(p, a, q):
+        n = p.shape[0]
+        nbrs = NeighborList(
+            idx=jnp.full((n, max_neighbors), n, jnp.int32), reverse=jnp.zeros((n, max_neighbors), jnp.int32),
+            reference=p, active=a, cutoff=cutoff.astype(p.dtype), skin=skin.astype(p.dtype),
+            overflow=jnp.asarray(False), n_builds=jnp.zeros((), jnp.int32),
+            max_occupancy=jnp.zeros((), jnp.int32), max_count=jnp.zeros((), jnp.int32),
+            max_step=jnp.zeros((), p.dtype), cell_capacity=cell_capacity, grid=grid)
+        return rebuild(nbrs, p, a, q)
+
+    return _maybe_vmap(one, batched)(pos, active, params)
+
+
+def allocate(pos, active, diameter, params: Params, skin: float = 0.3, capacity_multiplier: float = 1.25,
+             cell_capacity: int | None = None, max_neighbors: int | None = None,
+             min_cell_capacity: int = 1, min_neighbors: int = 1) -> NeighborList:
+    """A neighbor list for ``pos`` (host side, not jittable: it picks the static capacities).
+
+    pos (N, 3), active (N,), diameter (N,) for one system, or with a leading member axis (M, N, ...) for an
+    ensemble (then params leaves may be scalars or (M,) arrays; capacities and grid are shared, the result
+    has a leading member axis on every leaf, ready for ``jax.vmap(update)``).
+    cutoff = max active diameter + ``skin`` [d].  Capacities are the largest ones found at ``pos`` times
+    ``capacity_multiplier`` (rounded up, at least one more than found, at least ``min_*``), unless given
+    explicitly (``cell_capacity``, ``max_neighbors``: e.g. tiny ones to test the overflow flag, or those of
+    a checkpoint).
+    """
+    pos = jnp.asarray(pos)
+    batched = pos.ndim == 3
+    active = jnp.asarray(active, bool)
+    diameter = np.asarray(diameter)
+    d_max = float(np.max(np.where(np.asarray(active), diameter, 0.0), initial=0.0))
+    d_max = d_max if d_max > 0 else float(np.max(diameter, initial=1.0))
+    cutoff = d_max + float(skin)
+    grid = grid_for(params, cutoff)
+    stencil_size = len(_stencil(grid))
+    if batched:
+        params = _ensemble_params(params, pos.shape[0])
+    cutoff_arr, skin_arr = jnp.asarray(cutoff, pos.dtype), jnp.asarray(skin, pos.dtype)
+
+    def grow(found):
+        return max(int(math.ceil(found * capacity_multiplier)), found + 1)
+
+    if cell_capacity is None:
+        occupancy = _max_occupancy(pos, active, params, grid, batched)
+        cell_capacity = max(grow(int(np.max(occupancy))), min_cell_capacity)
+    if max_neighbors is None:
+        counts = _max_count(pos, active, params, cutoff_arr, grid, int(cell_capacity), batched)
+        max_neighbors = min(max(grow(int(np.max(counts))), min_neighbors), stencil_size * cell_capacity)
+    return _fresh(pos, active, params, cutoff_arr, skin_arr, grid, int(cell_capacity), int(max_neighbors), batched)
+
+
+def reallocate(nbrs: NeighborList, pos, active, diameter, params: Params, capacity_multiplier: float = 1.25,
+               skin: float | None = None) -> NeighborList:
+    """A larger list after an overflow: capacities from ``pos`` and at least what ``nbrs`` saw, grown.
+
+    Use it to redo a chunk whose list overflowed: the new capacities cover the largest occupancy and neighbour
+    count ``nbrs`` met during the chunk (times ``capacity_multiplier``), so the redo cannot overflow the same way;
+    if a step moved a disk more than skin / 4 (``max_step``), the skin grows to 4 max_step times the multiplier.
+    """
+    def grow(found):
+        found = int(np.max(np.asarray(found)))
+        return max(int(math.ceil(found * capacity_multiplier)), found + 1)
+
+    if skin is None:
+        skin = float(np.max(np.asarray(nbrs.skin)))
+        moved = float(np.max(np.asarray(nbrs.max_step)))
+        if moved > REBUILD_FRACTION * skin * (1 - 1e-3):
+            skin = moved / REBUILD_FRACTION * capacity_multiplier
+    return allocate(pos, active, diameter, params, skin=skin, capacity_multiplier=capacity_multiplier,
+                    min_cell_capacity=grow(nbrs.max_occupancy), min_neighbors=grow(nbrs.max_count))
+
+
+def capacity_of(nbrs: NeighborList | None):
+    """(cell_capacity, max_neighbors, skin) of a list, (0, 0, 0.0) for None: what a checkpoint keeps."""
+    if nbrs is None:
+        return 0, 0, 0.0
+    return nbrs.cell_capacity, nbrs.max_neighbors, float(np.max(np.asarray(nbrs.skin)))
+
+
+# --- the pair loop over the list -------------------------------------------------------------------------
+
+def neighbor_pairs(pos, vel, active, diameter, mass, params: Params, idx, frames=None, reverse=None):
+    """The pair loop over a neighbor list: the same outputs as :func:`sphere_md.forces.all_pairs`.
+
+    ``idx`` is a :class:`NeighborList` (its ``idx`` and ``reverse`` are used) or an (N, K) index array with
+    fill value N (then ``reverse`` may be given; if not it is recomputed, an O(N K^2) comparison).  Each row
+    i gathers its K partners and calls :func:`sphere_md.forces.contact_pair_terms` on (N, K) rows; padding
+    slots and inactive disks are masked.  Because the list is symmetric, each pair is evaluated from both
+    ends, exactly as in the all-pairs loop.
+
+    Returns (force (N, 3) [m g], dissipated power (-sum of the dissipative forces' power), elastic energy
+    [m g d], n_contacts, per-disk max overlap ratio (N,), max_pair_power).  max_pair_power is exact: the
+    pair's total dissipative power is its row's power plus the partner's row's power, found through
+    ``reverse`` (the slot of i in row j), as all_pairs does with power + power.T.
+    """
+    if isinstance(idx, NeighborList):
+        reverse = idx.reverse
+        idx = idx.idx
+    n = pos.shape[0]
+    rows = jnp.arange(n, dtype=idx.dtype)[:, None]
+    valid = idx < n
+    j = jnp.where(valid, idx, rows)              # padding -> self (s = 0, masked): finite everywhere
+    pair_mask = valid & active[:, None] & active[j]
+    fi = fj = None
+    if frames is not None:
+        fi = (frames[0][:, None, :], frames[1][:, None, :])
+        fj = (frames[0][j], frames[1][j])
+    terms = contact_pair_terms(pos[:, None, :], pos[j], vel[:, None, :], vel[j], diameter[:, None], diameter[j],
+                               mass[:, None], mass[j], pair_mask, params, fi, fj)
+    # Materialise the (N, K) pair terms once: otherwise XLA fuses the whole pair chain (gathers, geometry, law)
+    # into each of the reductions below (force sum, power sum, contact count, overlap max) and recomputes it
+    # for every one that a caller keeps (the run loop's guards keep four: measured 2x the step).
+    force, power, energy, touching, ratio = jax.lax.optimization_barrier(terms)
+    if reverse is None:
+        reverse = _reverse_slots(idx)
+    pair_power = jnp.where(pair_mask, power + power[j, reverse], 0.0)
+    return (jnp.sum(force, axis=1), -jnp.sum(power), 0.5 * jnp.sum(energy), jnp.sum(touching) // 2,
+            jnp.max(ratio, axis=1, initial=0.0), jnp.max(pair_power, initial=0.0))
