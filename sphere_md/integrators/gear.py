@@ -1,0 +1,250 @@
+"""Gear predictor-corrector (5-value, second-order form; Allen & Tildesley, Gear 1971) on the chart (theta, phi).
+
+The equations of motion are those of physics.md section 3 in coordinate form, Christoffel terms included:
+
+    theta'' = sin(theta) cos(theta) phi'^2          + F_theta / (m R)
+    phi''   = -2 cot(theta) theta' phi'             + F_phi / (m R sin(theta))
+
+with F_theta = F . e_theta, F_phi = F . e_phi the components of the tangent force of
+:func:`sphere_md.forces.interactions` [m g], R in d, so theta'', phi'' are in g/d.  The velocity fed to the
+forces (dashpots, shear) is v = R theta' e_theta + R sin(theta) phi' e_phi.  On the flat strip the same scheme
+runs on Cartesian (x, y), x = R phi periodic with period 2 pi R, y = R (pi/2 - theta): x'' = F_x / m, y'' = F_y / m.
+
+One step (unscaled Nordsieck vector q_k = d^k q / dt^k, k = 0..4, stored per disk as (N, 5, 2)):
+
+    predict   q_k^p = sum_{j >= k} q_j dt^(j-k) / (j-k)!          (Taylor series = Pascal matrix in scaled form)
+    evaluate  a = q''(q_0^p, q_1^p)  from the forces at the predicted position *and velocity*, time t + dt
+    correct   q_k = q_k^p + c_k (k! / dt^k) (dt^2 / 2) (a - q_2^p)
+
+Coefficients (scaled form) c = (19/90, 3/4, 1, 1/2, 1/12).  Allen & Tildesley's table gives c_0 = 19/120 for
+forces that depend on positions only and 19/90 when they depend on velocities (Gear 1971; the same choice as
+the 6-value 3/16 -> 3/20).  Here the right-hand side always depends on the velocity (the Christoffel terms
+theta'^2, theta' phi' and the dashpots), so 19/90 is used; :data:`COEFFICIENTS_POSITION_ONLY` keeps the other.
+A single correction per step (P-E-C): one force evaluation per step, as in Verlet.
+
+Initial derivatives: q_2 from the equations of motion; q_3 = d/dt a(q(t), q'(t), t) by the central difference
+(a(t + h) - a(t - h)) / (2 h) along the Taylor polynomial q_0 + s q_1 + s^2 q_2 / 2 (its velocity error
+s^2 q_3 / 2 is even in s and cancels), with h = STARTUP_STEP * t_c far below every time scale tau of the model
+(t_c = contact time): relative error O((h / tau)^2) + round-off eps tau / h.  q_4 = 0.  Measured on the smooth
+two-disk case of tests/test_integrators.py: q_3 = q_4 = 0 leaves an O(dt^3) start-up error in
+r_3 = dt^3 q_3 / 6 that shows as a *second-order* global error (fitted slope 2.00); this start keeps the
+scheme's fourth order (slope 3.99; 3.95 with q_4 exact too, by nested jvp, at a much higher compile cost).
+
+Dissipated and injected work: the trapezoid dt/2 (P_k + P_(k+1)) of the true power of the dissipative forces
+(and of the driven wall), each P evaluated with the step's force call (predicted state; its difference from the
+corrected state is O(dt^5)).  This is a second-order quadrature: the energy audit E + W - E0 is then of order
+min(order of the scheme, 2) on smooth dissipative motion.  With contacts the dashpot force jumps at contact onset,
+which bounds any multistep method; measured (tests/test_integrators.py, N = 50, R = 10, paper defaults,
+dt = 1e-3 .. 2.5e-4, T = 2) the audit residual still falls with slope 2.40 (Verlet: 1.99) and is 5-10x smaller
+than Verlet's (1.4e-3 vs 7.8e-3 at dt = 1e-3); at dt = 5e-4 over T = 5 it is 1.1e-2 against 8.4e-2 for Verlet.
+On smooth conservative motion W = 0 and the audit has the scheme's order (measured 4.09).  The c_0 = 19/120
+variant gave the same figures within a few per cent on these tests (measured by the earlier author, not re-run).
+
+``ablation="no-connection"`` drops the Christoffel terms (theta'' = F_theta/(m R), phi'' = F_phi/(m R sin theta))
+while the kinetic energy is still m (R^2 theta'^2 + R^2 sin^2(theta) phi'^2) / 2: the classic mistake of
+physics.md section 3.  ``frame-difference`` lives in the forces (:func:`sphere_md.forces.contact_pair_terms`).
+
+Precision: the carry holds theta and phi (wrapped to [0, 2 pi)) themselves.  A step moves them by ~ 1e-4 rad,
+so in float32 plain addition would round every increment by up to ulp(phi) / 2 ~ 2.4e-7 rad, the same way
+step after step for a steady motion: a systematic error in the path that showed as a linear drift of the energy
+audit (0.042 over 2 time units, N = 50, dt = 1e-3, vs 0.0024 in float64).  The position is therefore summed with
+compensation (Kahan/two-sum: ``position_low`` carries the bits lost), which removes that drift (float32 audit
+then 0.0024, as in float64).
+
+Units: m = g = d = 1; angles in rad, time in sqrt(d/g), forces in m g, accelerations q'' in rad g / d.
+"""
+
+from __future__ import annotations
+
+import math
+
+import jax
+import jax.numpy as jnp
+
+from sphere_md._pytree import dataclass
+from sphere_md.forces import interactions
+from sphere_md.integrators.base import Integrator, StepInfo, register
+from sphere_md.params import Params, contact_time
+from sphere_md.space import spherical_frame
+from sphere_md.state import State
+
+VALUES = 5
+STARTUP_STEP = 1e-3  # h / t_c of the finite-difference start (q_3)
+COEFFICIENTS_VELOCITY_DEPENDENT = (19.0 / 90.0, 3.0 / 4.0, 1.0, 1.0 / 2.0, 1.0 / 12.0)
+COEFFICIENTS_POSITION_ONLY = (19.0 / 120.0, 3.0 / 4.0, 1.0, 1.0 / 2.0, 1.0 / 12.0)
+COEFFICIENTS = COEFFICIENTS_VELOCITY_DEPENDENT
+
+
+@dataclass
+class GearCarry:
+    """Gear's state: the unscaled Nordsieck vector and the dissipated/injected power of the last force call.
+
+    derivatives   (N, 5, 2): d^k/dt^k of (theta, phi) [rad / time^k] on the sphere, of (x, y) [d / time^k]
+                  on the strip, k = 0..4 (unscaled, so a checkpoint does not depend on dt)
+    position_low  (N, 2): the low-order part of q_0 (compensated summation): q_0 = derivatives[:, 0] + position_low
+    """
+
+    derivatives: jnp.ndarray
+    position_low: jnp.ndarray
+    dissipated_power: jnp.ndarray
+    injected_power: jnp.ndarray
+    active: jnp.ndarray
+    diameter: jnp.ndarray
+    mass: jnp.ndarray
+
+
+def chart_to_embedded(q, q_dot, params: Params):
+    """(q, q') -> embedded (pos, vel), each (N, 3): the unit normal and v = R theta' e_theta + R sin(theta) phi' e_phi.
+
+    Strip: pos = (x, y, 0), vel = (x', y', 0).  Also returns the frame (e_theta, e_phi) (None on the strip).
+    """
+    if params.flat:
+        zeros = jnp.zeros_like(q[..., 0])
+        pos = jnp.stack([q[..., 0], q[..., 1], zeros], -1)
+        vel = jnp.stack([q_dot[..., 0], q_dot[..., 1], zeros], -1)
+        return pos, vel, None
+    theta = q[..., 0]
+    n, e_theta, e_phi = spherical_frame(theta, q[..., 1])
+    v_theta = params.radius * q_dot[..., 0]
+    v_phi = params.radius * jnp.sin(theta) * q_dot[..., 1]
+    return n, v_theta[..., None] * e_theta + v_phi[..., None] * e_phi, (e_theta, e_phi)
+
+
+def _neighbor_kwargs(neighbors):
+    """``neighbors=`` for :func:`sphere_md.forces.interactions` only when a list is given (None = all pairs)."""
+    return {} if neighbors is None else {"neighbors": neighbors}
+
+
+def coordinate_acceleration(q, q_dot, active, diameter, mass, params: Params, t, neighbors=None):
+    """q'' of every disk (N, 2) and the :class:`sphere_md.forces.Interactions` at (q, q', t).
+
+    Sphere: theta'' = sin cos phi'^2 + F_theta / (m R), phi'' = -2 cot(theta) theta' phi' + F_phi / (m R sin theta)
+    (Christoffel terms dropped for the no-connection ablation).  Strip: (x'', y'') = (F_x, F_y) / m.
+    ``neighbors``: a neighbor list for the pair loop (None = all pairs), passed on to the forces.
+    """
+    pos, vel, frame = chart_to_embedded(q, q_dot, params)
+    inter = interactions(pos, vel, active, diameter, mass, params, t, **_neighbor_kwargs(neighbors))
+    if params.flat:
+        return inter.force[..., :2] / mass[..., None], inter
+    e_theta, e_phi = frame
+    theta = q[..., 0]
+    sin_t, cos_t = jnp.sin(theta), jnp.cos(theta)
+    theta_dot, phi_dot = q_dot[..., 0], q_dot[..., 1]
+    m_r = mass * params.radius
+    theta_dd = jnp.sum(inter.force * e_theta, -1) / m_r
+    phi_dd = jnp.sum(inter.force * e_phi, -1) / (m_r * sin_t)
+    if params.ablation != "no-connection":
+        theta_dd = theta_dd + sin_t * cos_t * phi_dot**2
+        phi_dd = phi_dd - 2.0 * (cos_t / sin_t) * theta_dot * phi_dot
+    return jnp.stack([theta_dd, phi_dd], -1), inter
+
+
+def _chart_of_state(state: State, params: Params):
+    """(q, q') of a State: (theta, phi) and (v_theta / R, v_phi / (R sin theta)); strip: (x, y), (v_x, v_y)."""
+    if params.flat:
+        q = jnp.stack([params.radius * state.phi, params.radius * (jnp.pi / 2 - state.theta)], -1)
+        return q, jnp.stack([state.v_phi, -state.v_theta], -1)
+    q = jnp.stack([state.theta, state.phi], -1)
+    rate = jnp.stack([state.v_theta / params.radius, state.v_phi / (params.radius * jnp.sin(state.theta))], -1)
+    return q, rate
+
+
+def _wrap(q0, params: Params):
+    """phi into [0, 2 pi) (sphere), x into [0, 2 pi R) (strip): the periodic coordinate."""
+    period = 2 * jnp.pi * (params.radius if params.flat else 1.0)
+    index = 0 if params.flat else 1
+    return q0.at[..., index].set(jnp.mod(q0[..., index], period))
+
+
+@jax.jit
+def _initial_carry(state: State, params: Params, t, neighbors=None) -> GearCarry:
+    q0, q1 = _chart_of_state(state, params)
+    args = (state.active, state.diameter, state.mass, params)
+    q2, inter = coordinate_acceleration(q0, q1, *args, t, neighbors)
+    h = STARTUP_STEP * contact_time(params).astype(q0.dtype)
+
+    def along(s):
+        """q'' at time t + s on the second-order Taylor polynomial of the motion."""
+        return coordinate_acceleration(q0 + s * q1 + (s * s / 2) * q2, q1 + s * q2, *args, t + s, neighbors)[0]
+
+    ahead_behind = jax.vmap(along)(jnp.stack([h, -h]))
+    q3 = (ahead_behind[0] - ahead_behind[1]) / (2 * h)
+    derivatives = jnp.stack([q0, q1, q2, q3, jnp.zeros_like(q0)], axis=-2)
+    return GearCarry(derivatives, jnp.zeros_like(q0), inter.dissipated_power, inter.injected_power, state.active,
+                     state.diameter, state.mass)
+
+
+def init(state: State, params: Params, t=0.0, neighbors=None) -> GearCarry:
+    """The Nordsieck vector at t from a State: q, q' given, q'' from the forces, q''' by a difference, q'''' = 0.
+
+    ``neighbors``: a neighbor list valid at ``state`` (None = all pairs); the start-up difference moves the disks
+    by ~ 1e-3 t_c |v|, far inside any skin, so the same list serves it.
+    """
+    return _initial_carry(state, params, jnp.asarray(t, state.theta.dtype), neighbors)
+
+
+def _taylor_matrix(dt, dtype):
+    """M[k, j] = dt^(j-k) / (j-k)! for j >= k: the predictor on unscaled derivatives."""
+    rows = []
+    for k in range(VALUES):
+        rows.append([dt ** (j - k) / math.factorial(j - k) if j >= k else jnp.zeros((), dtype) * dt
+                     for j in range(VALUES)])
+    return jnp.stack([jnp.stack(r) for r in rows]).astype(dtype)
+
+
+def correction_gains(dt, coefficients=COEFFICIENTS):
+    """g_k = c_k k! dt^(2-k) / 2: q_k += g_k (a - q_2^p) (the corrector in unscaled variables)."""
+    return jnp.stack([c * math.factorial(k) * dt ** (2 - k) / 2 for k, c in enumerate(coefficients)])
+
+
+def step(carry: GearCarry, params: Params, t, dt, neighbors=None, coefficients=COEFFICIENTS):
+    """One predict-evaluate-correct step t -> t + dt (see the module docstring).
+
+    ``neighbors``: a neighbor list valid at the predicted positions (None = all pairs), passed to the step's one
+    force evaluation.
+    """
+    dtype = carry.derivatives.dtype
+    dt = jnp.asarray(dt, dtype)
+    taylor = _taylor_matrix(dt, dtype)
+    predicted = jnp.einsum("kj,njd->nkd", taylor[1:], carry.derivatives)
+    q0 = carry.derivatives[:, 0]
+    increment = jnp.einsum("j,njd->nd", taylor[0, 1:], carry.derivatives[:, 1:])
+    accel, inter = coordinate_acceleration(q0 + (increment + carry.position_low), predicted[:, 0], carry.active,
+                                           carry.diameter, carry.mass, params, t + dt, neighbors)
+    error = accel - predicted[:, 1]
+    gains = correction_gains(dt, coefficients).astype(dtype)
+    higher = predicted + gains[None, 1:, None] * error[:, None, :]
+    # q_0 += increment + c_0 correction, summed with compensation (two-sum: `low` keeps what rounding lost).
+    y = increment + gains[0] * error + carry.position_low
+    total = q0 + y
+    low = y - (total - q0)
+    derivatives = jnp.concatenate([_wrap(total, params)[:, None], higher], axis=1)
+    info = StepInfo(0.5 * dt * (carry.dissipated_power + inter.dissipated_power),
+                    0.5 * dt * (carry.injected_power + inter.injected_power), inter)
+    new = GearCarry(derivatives, low, inter.dissipated_power, inter.injected_power, carry.active, carry.diameter,
+                    carry.mass)
+    return new, info
+
+
+def to_state(carry: GearCarry, params: Params) -> State:
+    """Back to (theta, phi, v_theta, v_phi): v_theta = R theta', v_phi = R sin(theta) phi' (strip: the chart map)."""
+    q, q_dot = carry.derivatives[:, 0] + carry.position_low, carry.derivatives[:, 1]
+    if params.flat:
+        phi = jnp.mod(q[..., 0] / params.radius, 2 * jnp.pi)
+        theta = jnp.pi / 2 - q[..., 1] / params.radius
+        return State(theta, phi, -q_dot[..., 1], q_dot[..., 0], carry.active, carry.diameter, carry.mass)
+    theta = q[..., 0]
+    return State(theta, jnp.mod(q[..., 1], 2 * jnp.pi), params.radius * q_dot[..., 0],
+                 params.radius * jnp.sin(theta) * q_dot[..., 1], carry.active, carry.diameter, carry.mass)
+
+
+def positions(carry: GearCarry, params: Params):
+    """Embedded positions (N, 3) of the carry (unit normals; (x, y, 0) on the strip), for the neighbor list."""
+    q = carry.derivatives[:, 0] + carry.position_low
+    return chart_to_embedded(q, carry.derivatives[:, 1], params)[0]
+
+
+@register("gear")
+def gear_predictor_corrector() -> Integrator:
+    """The 5-value Gear predictor-corrector on (theta, phi) (``--integrator gear``)."""
+    return Integrator("gear", init, step, to_state, positions)
