@@ -17,7 +17,7 @@ class OneLineParser(argparse.ArgumentParser):
         self.exit(2, f"sphere-md: error: {message} (see sphere-md {self.prog.split()[-1]} --help)\n")
 
 
-SUBCOMMANDS = ("run", "sweep", "reproduce", "info", "export")
+SUBCOMMANDS = ("run", "sweep", "sensitivity", "reproduce", "info", "export")
 
 
 def build_parser() -> argparse.ArgumentParser:

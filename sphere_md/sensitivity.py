@@ -1,0 +1,420 @@
+"""Derivatives of the (steady) kinetic energy with respect to the model parameters (issue 6).
+
+The objective of one trajectory is the time average of the recorded kinetic energy,
+
+    J(p) = (1 / |S|) sum_{k in S} KE(t_k; p),     S = {k : t_k >= average_from},
+    t_k  = t0 + k * record_every * dt,  k = 0 .. steps / record_every    (t_0 = t0 is recorded, as in a run file)
+
+[m g d], so J is exactly the mean of a ``sphere-md run`` file's ``kinetic_energy`` over ``time >= average_from``.
+Its derivative dJ/dp with respect to any traced leaf p of :class:`sphere_md.params.Params` (k_n [m g / d],
+gamma_n and gamma_s [sqrt(g/d)], mu, wall_restitution [-], ...) is the exact derivative of the discrete map
+(the integrator's steps), computed by automatic differentiation:
+
+* ``mode="reverse"``: ``jax.value_and_grad`` through the whole ``lax.scan`` of
+  :func:`sphere_md.simulation.scan_records` with nested ``jax.checkpoint`` (``remat=True``: each step and each
+  record is rematerialised), so reverse mode stores one carry per record plus one per step of a record,
+  O((steps / record_every + record_every) N) memory instead of O(steps N^2);
+* ``mode="forward"``: ``jax.jacfwd`` (one tangent per parameter, carried along with the rollout; memory
+  independent of the number of steps) -- the better choice for a few parameters.
+
+Both give the same number to round-off.  An ensemble (``replicas`` K > 1, seeds seed .. seed + K - 1 drawn
+with :func:`sphere_md.initial.random_state` exactly as ``sphere-md run --seed`` draws them) is one ``vmap``;
+the result is the ensemble mean of J and of each dJ/dp with the standard error std / sqrt(K) (ddof = 1).
+
+What the derivative is at the kinks of the law (sphere_md.forces; the derivative is that of the branch the
+discrete trajectory takes, i.e. a one-sided derivative, never NaN):
+  contact onset/end (delta = 0)   the pair (or wall) is "not touching" at delta = 0 exactly: zero force and
+                                  zero derivative; a contact that starts or ends inside a step changes the
+                                  trajectory by a jump of order m gamma_n |ds/dt| dt (the unclamped dashpot
+                                  jumps at onset), which the derivative does not see: finite differences
+                                  whose +-h straddle such an event disagree with it.
+  sign(v_s) at v_s = 0            sign(0) = 0: the shear force -sign(v_s) min(...) is continuous (it goes
+                                  through zero linearly), derivative 0 from the sign, the min's from |v_s|
+                                  (d|v|/dv = sign(v) = 0 at 0).
+  Coulomb cap min(gamma_s |v_s|, mu |F_n|)   the derivative of the active branch; at an exact tie JAX splits
+                                  it half and half between the two branches.
+  clamp_normal max(F_n, 0)        the active branch's derivative (half each at an exact tie).
+  self-pairs, coincident disks    distances and unit vectors use norms with a zero gradient at zero
+                                  (sphere_md.space.safe_norm); the Hertz sqrt(delta) is taken of a masked
+                                  argument, so non-touching pairs give 0, not 0 * inf.
+
+Chaos: for a chaotic rollout the single-trajectory derivative grows like exp(lambda_max T) (Metz et al.
+2021) and stops describing the derivative of the ensemble-mean objective after a few time units.  The remedy
+offered here is truncated backpropagation: with ``window = tau`` the rollout is cut into consecutive windows
+of length tau starting at t0, and at the start of every window the whole integrator carry is passed through
+``lax.stop_gradient``.  The value of J is unchanged; its derivative becomes
+
+    dJ_tau/dp = (1 / |S|) sum_{k in S} dKE(t_k)/dp |_{carry at the start of t_k's window held fixed},
+
+which keeps the response of KE to parameter changes over lags up to tau (the windowed estimator is biased
+by the response beyond that lag, and its variance grows only like exp(2 lambda tau), not exp(2 lambda T)).
+``experiments/gradient_horizon.py`` measures both against central finite differences of the ensemble mean.
+
+Run-time guards stay on (``guards=True``): the where-freezing of sphere_md.simulation acts only after a fault
+(before it, jnp.where passes the cotangent to the live branch unchanged, the frozen branch gets zero), so it
+does not alter a fault-free gradient (the reverse-mode gradient matches central differences with the guards
+on, tests/test_sensitivity.py); a faulted replica marks the
+result's status ``failed: ...`` and its numbers are then those of the frozen trajectory.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import math
+from collections.abc import Sequence
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from sphere_md.initial import random_state
+from sphere_md.observables import kinetic_energy
+from sphere_md.params import LEAF_NAMES, Params
+from sphere_md.simulation import FAULTS, initial_carry, scan_records
+from sphere_md.state import State
+
+#: Params leaves a derivative may be taken with respect to (every traced leaf).
+DIFFERENTIABLE = LEAF_NAMES
+DEFAULT_WRT = ("gamma_n", "gamma_s", "k_n")
+MODES = ("reverse", "forward")
+
+
+def check_wrt(wrt) -> tuple[str, ...]:
+    """``wrt`` as a tuple of names (a comma-separated string is accepted); ValueError naming the allowed ones."""
+    if isinstance(wrt, str):
+        wrt = tuple(w.strip() for w in wrt.split(",") if w.strip())
+    wrt = tuple(wrt)
+    bad = [w for w in wrt if w not in DIFFERENTIABLE]
+    if bad or not wrt:
+        what = f"unknown parameter name(s) {', '.join(repr(b) for b in bad)}" if bad else "no parameter named"
+        raise ValueError(f"{what}; allowed: {', '.join(DIFFERENTIABLE)}")
+    if len(set(wrt)) != len(wrt):
+        raise ValueError(f"parameter names repeated in {','.join(wrt)}")
+    return wrt
+
+
+# --- states -------------------------------------------------------------------------------------------------
+
+def ensemble_states(params: Params, n: int, replicas: int = 1, *, seed: int = 0, speed: float = 1.0,
+                    zero_momentum: bool = False, dtype=None, **placement) -> State:
+    """K = ``replicas`` initial States stacked on a leading axis; replica r is ``run --seed seed+r``'s state.
+
+    ``placement``: further keywords of :func:`sphere_md.initial.random_state` (``max_area_fraction``).
+    """
+    return stack_states([random_state(params, n, seed=seed + r, speed=speed, zero_momentum=zero_momentum,
+                                      dtype=dtype, **placement) for r in range(replicas)])
+
+
+def stack_states(states: Sequence[State]) -> State:
+    """Stack States of equal N on a new leading (replica) axis."""
+    return jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *states)
+
+
+def as_ensemble(state_or_states) -> State:
+    """A State with a leading replica axis from one State (K = 1), a batched State, or a list of States."""
+    if isinstance(state_or_states, State):
+        return state_or_states if jnp.ndim(state_or_states.theta) == 2 else stack_states([state_or_states])
+    return stack_states(list(state_or_states))
+
+
+# --- the rollout --------------------------------------------------------------------------------------------
+
+def record_times(steps: int, dt: float, record_every: int, t0: float = 0.0) -> np.ndarray:
+    """The recorded times t0 + k record_every dt, k = 0 .. steps / record_every (t0 included, as in run files)."""
+    return t0 + dt * record_every * np.arange(steps // record_every + 1)
+
+
+def average_mask(times: np.ndarray, average_from: float, dt: float) -> np.ndarray:
+    """1.0 where t_k >= average_from (with a 1e-6 dt tolerance for round-off), else 0.0."""
+    mask = (times >= average_from - 1e-6 * dt).astype(np.float64)
+    if not mask.any():
+        raise ValueError(f"average_from = {average_from:g} is after the last recorded time {times[-1]:g}")
+    return mask
+
+
+def _with_leaves(params: Params, wrt: tuple[str, ...], x) -> Params:
+    return params.replace(**{name: x[i] for i, name in enumerate(wrt)})
+
+
+def _stop(tree):
+    return jax.tree_util.tree_map(jax.lax.stop_gradient, tree)
+
+
+def _ke_series(x, params: Params, state: State, dt, t0, *, wrt, integrator, n_records, record_every,
+               window_records, guards, remat):
+    """KE at t_0 .. t_{n_records} of one trajectory (n_records + 1,), and its (fault, step, disk) triple."""
+    params = _with_leaves(params, wrt, x)
+    carry = initial_carry(state, params, integrator, t0)
+    options = dict(integrator=integrator, record_every=record_every, guards=guards, remat=remat)
+    t0 = jnp.asarray(t0, dt.dtype)
+    pieces = [kinetic_energy(state)[None]]
+    if window_records is None or window_records >= n_records:
+        carry, records = scan_records(carry, params, dt, t0, n_records=n_records, **options)
+        pieces.append(records["kinetic_energy"])
+    else:
+        n_windows, rest = divmod(n_records, window_records)
+
+        def window(c, _):
+            c, rec = scan_records(_stop(c), params, dt, t0, n_records=window_records, **options)
+            return c, rec["kinetic_energy"]
+
+        carry, ke = jax.lax.scan(window, carry, None, length=n_windows)
+        pieces.append(ke.reshape(-1))
+        if rest:
+            carry, records = scan_records(_stop(carry), params, dt, t0, n_records=rest, **options)
+            pieces.append(records["kinetic_energy"])
+    return jnp.concatenate(pieces), (carry.fault, carry.fault_step, carry.fault_disk)
+
+
+_STATIC = ("wrt", "integrator", "n_records", "record_every", "window_records", "guards", "remat")
+
+
+@functools.partial(jax.jit, static_argnames=_STATIC + ("mode", "with_gradient"))
+def _objective_batch(x, params, states, dt, t0, mask, *, mode, with_gradient, **static):
+    """Per replica: objective (K,), gradient (K, len(wrt)) (zeros without ``with_gradient``), KE series, faults."""
+
+    def objective(x, state):
+        ke, fault = _ke_series(x, params, state, dt, t0, **static)
+        return jnp.sum(ke * mask) / jnp.sum(mask), (ke, fault)
+
+    def one(state):
+        if not with_gradient:
+            value, aux = objective(x, state)
+            return value, jnp.zeros_like(x), aux
+        if mode == "reverse":
+            (value, aux), grad = jax.value_and_grad(objective, has_aux=True)(x, state)
+            return value, grad, aux
+        def with_value(x_):
+            value, aux = objective(x_, state)
+            return value, (value, aux)
+
+        grad, (value, aux) = jax.jacfwd(with_value, has_aux=True)(x)
+        return value, grad, aux
+
+    value, grad, (ke, fault) = jax.vmap(one)(states)
+    return value, grad, ke, fault
+
+
+@functools.partial(jax.jit, static_argnames=_STATIC)
+def _series_jacobian_batch(x, params, states, dt, t0, **static):
+    """Per replica: KE series (K, T) and its forward-mode Jacobian d KE(t_k) / d x (K, T, len(wrt))."""
+
+    def one(state):
+        def with_value(x_):
+            ke, fault = _ke_series(x_, params, state, dt, t0, **static)
+            return ke, (ke, fault)
+
+        jac, (ke, fault) = jax.jacfwd(with_value, has_aux=True)(x)
+        return ke, jac, fault
+
+    return jax.vmap(one)(states)
+
+
+def _prepare(params: Params, states: State, wrt, steps, dt, record_every, window, integrator, guards, remat,
+             t0):
+    wrt = check_wrt(wrt)
+    if steps % record_every:
+        raise ValueError(f"steps ({steps}) must be a multiple of record_every ({record_every})")
+    n_records = steps // record_every
+    dtype = states.theta.dtype
+    params = params.astype(dtype)
+    window_records = None
+    if window is not None:
+        per_record = record_every * dt
+        ratio = window / per_record
+        window_records = int(round(ratio))
+        if window_records < 1 or not math.isclose(ratio, window_records, rel_tol=1e-9, abs_tol=1e-9):
+            raise ValueError(f"window = {window:g} must be a positive multiple of record_every * dt = {per_record:g}")
+    x = jnp.stack([jnp.asarray(getattr(params, name), dtype) for name in wrt])
+    static = dict(wrt=wrt, integrator=integrator, n_records=n_records, record_every=record_every,
+                  window_records=window_records, guards=guards, remat=remat)
+    return x, params, static, jnp.asarray(dt, dtype), jnp.asarray(t0, dtype)
+
+
+def _status(fault) -> str:
+    code, step, disk = (np.asarray(f) for f in fault)
+    bad = np.flatnonzero(code)
+    if not bad.size:
+        return "complete"
+    r = int(bad[0])
+    return (f"failed: replica {r}: {FAULTS[int(code[r])]} at step {int(step[r])} (disk {int(disk[r])})"
+            + (f" (and {bad.size - 1} more replicas)" if bad.size > 1 else ""))
+
+
+def _mean_stderr(values: np.ndarray):
+    values = np.asarray(values, dtype=np.float64)
+    k = values.shape[0]
+    mean = values.mean(axis=0)
+    stderr = values.std(axis=0, ddof=1) / math.sqrt(k) if k > 1 else np.full_like(mean, np.nan)
+    return mean, stderr
+
+
+# --- results ------------------------------------------------------------------------------------------------
+
+@dataclasses.dataclass
+class SensitivityResult:
+    """The objective and its derivatives: ensemble means, standard errors, and every replica's values.
+
+    objective            mean over replicas of J [m g d]
+    gradient             {name: mean of dJ/d name}
+    objective_stderr     std(J) / sqrt(K) (NaN for K = 1); ``gradient_stderr`` likewise per name
+    objective_replicas   J of each replica (K,); ``gradient_replicas`` {name: (K,)}
+    time, kinetic_energy the recorded times (T,) and each replica's KE series (K, T)
+    status               "complete", or "failed: replica r: <why> at step s (disk i)"
+    """
+
+    objective: float
+    objective_stderr: float
+    gradient: dict
+    gradient_stderr: dict
+    objective_replicas: np.ndarray
+    gradient_replicas: dict
+    time: np.ndarray
+    kinetic_energy: np.ndarray
+    status: str
+    params: Params
+    options: dict
+
+    def to_xarray(self, attrs: dict | None = None):
+        """The contract.md ``sensitivity`` layout: ``objective``, ``d_objective_d_<name>``, and with K > 1
+        ``<variable>_stderr``; plus each replica's values (``*_replicas`` over ``replica``) and KE series."""
+        import xarray as xr
+
+        from sphere_md.io import attr_value, library_versions, params_attrs
+
+        k = self.objective_replicas.shape[0]
+        data = {"objective": ((), self.objective)}
+        if k > 1:
+            data["objective_stderr"] = ((), self.objective_stderr)
+        for name in self.gradient:
+            data[f"d_objective_d_{name}"] = ((), self.gradient[name])
+            if k > 1:
+                data[f"d_objective_d_{name}_stderr"] = ((), self.gradient_stderr[name])
+        data["objective_replicas"] = ("replica", self.objective_replicas)
+        for name in self.gradient:
+            data[f"d_objective_d_{name}_replicas"] = ("replica", self.gradient_replicas[name])
+        data["kinetic_energy"] = (("replica", "time"), self.kinetic_energy)
+        ds = xr.Dataset(data, coords={"time": np.asarray(self.time, np.float64), "replica": np.arange(k)})
+        ds["objective"].attrs.update(units="m g d", long_name="time average of kinetic_energy over time >= "
+                                     f"{self.options['average_from']:g}" + (" (ensemble mean)" if k > 1 else ""))
+        for name in self.gradient:
+            ds[f"d_objective_d_{name}"].attrs["long_name"] = f"derivative of objective with respect to {name}"
+        ds["kinetic_energy"].attrs.update(units="m g d", long_name="sum of m v^2 / 2 over the disks")
+        ds.time.attrs["units"] = "sqrt(d / g)"
+        out = {"format": "sphere_md", "kind": "sensitivity", **params_attrs(self.params), **library_versions()}
+        out.update(self.options)
+        out["wrt"] = ",".join(self.gradient)
+        out["status"] = self.status
+        if attrs:
+            out.update(attrs)
+        ds.attrs = {key: attr_value(value) for key, value in out.items()}
+        return ds
+
+
+def sensitivity(params: Params, state_or_states=None, wrt=DEFAULT_WRT, *, steps: int, dt: float = 1e-3,
+                record_every: int = 100, average_from: float = 0.0, integrator: str = "verlet",
+                mode: str = "reverse", window: float | None = None, n: int | None = None, replicas: int = 1,
+                seed: int = 0, speed: float = 1.0, zero_momentum: bool = False, t0: float = 0.0,
+                guards: bool = True, remat: bool = True, dtype=None) -> SensitivityResult:
+    """Time-averaged kinetic energy J and its derivatives dJ/dp for p in ``wrt`` (see the module docstring).
+
+    ``state_or_states``: a State, a State batched on a leading replica axis, or a list of States; if None,
+    ``replicas`` states of ``n`` disks are drawn from seeds seed .. seed + replicas - 1 (``speed``,
+    ``zero_momentum`` as for ``sphere-md run``).  ``steps``, ``dt``, ``record_every``, ``integrator``: as for
+    :func:`sphere_md.simulate`.  ``average_from``: J averages the records with t >= average_from [sqrt(d/g)].
+    ``mode``: "reverse" (value_and_grad, nested remat when ``remat``) or "forward" (jacfwd).
+    ``window``: truncated-backpropagation window tau [sqrt(d/g)], a multiple of record_every * dt (None: the
+    exact derivative through the whole rollout).  Params and states share the states' float dtype.
+    """
+    if mode not in MODES:
+        raise ValueError(f"mode must be one of {', '.join(MODES)}, got {mode!r}")
+    if state_or_states is None:
+        if n is None:
+            raise ValueError("give the initial states or the number of disks n")
+        states = ensemble_states(params, n, replicas, seed=seed, speed=speed, zero_momentum=zero_momentum,
+                                 dtype=dtype)
+    else:
+        states = as_ensemble(state_or_states)
+    x, p, static, dt_arr, t0_arr = _prepare(params, states, wrt, steps, dt, record_every, window, integrator,
+                                            guards, remat, t0)
+    times = record_times(steps, dt, record_every, t0)
+    mask = jnp.asarray(average_mask(times, average_from, dt), states.theta.dtype)
+    value, grad, ke, fault = jax.device_get(
+        _objective_batch(x, p, states, dt_arr, t0_arr, mask, mode=mode, with_gradient=True, **static))
+    wrt = static["wrt"]
+    j_mean, j_err = _mean_stderr(value)
+    g_mean, g_err = _mean_stderr(grad)
+    options = dict(steps=steps, dt=dt, record_every=record_every, average_from=average_from,
+                   integrator=integrator, mode=mode, window=window, replicas=int(value.shape[0]), t0=t0,
+                   seed=seed if state_or_states is None else "none", remat=int(remat), guards=int(guards))
+    return SensitivityResult(
+        objective=float(j_mean), objective_stderr=float(j_err),
+        gradient={name: float(g_mean[i]) for i, name in enumerate(wrt)},
+        gradient_stderr={name: float(g_err[i]) for i, name in enumerate(wrt)},
+        objective_replicas=np.asarray(value, np.float64),
+        gradient_replicas={name: np.asarray(grad[:, i], np.float64) for i, name in enumerate(wrt)},
+        time=times, kinetic_energy=np.asarray(ke, np.float64), status=_status(fault), params=params,
+        options=options)
+
+
+def objective_replicas(params: Params, states: State, *, steps: int, dt: float, record_every: int,
+                       average_from: float = 0.0, integrator: str = "verlet", t0: float = 0.0,
+                       guards: bool = True):
+    """J of each replica (K,) without derivatives, and the status (for finite differences)."""
+    states = as_ensemble(states)
+    x, p, static, dt_arr, t0_arr = _prepare(params, states, ("gamma_n",), steps, dt, record_every, None,
+                                            integrator, guards, False, t0)
+    mask = jnp.asarray(average_mask(record_times(steps, dt, record_every, t0), average_from, dt), states.theta.dtype)
+    value, _, _, fault = jax.device_get(
+        _objective_batch(x, p, states, dt_arr, t0_arr, mask, mode="reverse", with_gradient=False, **static))
+    return np.asarray(value, np.float64), _status(fault)
+
+
+def kinetic_energy_series(params: Params, states: State, *, steps: int, dt: float, record_every: int,
+                          integrator: str = "verlet", t0: float = 0.0, guards: bool = True):
+    """Each replica's recorded KE series (K, steps / record_every + 1) [m g d] without derivatives, and the status.
+
+    The objective of any averaging window is a mean of these columns, so one run at p + h and one at p - h
+    give the central differences of every horizon at once (experiments/gradient_horizon.py).
+    """
+    states = as_ensemble(states)
+    x, p, static, dt_arr, t0_arr = _prepare(params, states, ("gamma_n",), steps, dt, record_every, None,
+                                            integrator, guards, False, t0)
+    mask = jnp.ones(steps // record_every + 1, states.theta.dtype)
+    _, _, ke, fault = jax.device_get(
+        _objective_batch(x, p, states, dt_arr, t0_arr, mask, mode="reverse", with_gradient=False, **static))
+    return np.asarray(ke, np.float64), _status(fault)
+
+
+def finite_difference(params: Params, states: State, name: str, h: float, **run):
+    """Central difference [J(p + h) - J(p - h)] / (2 h) of each replica with common random numbers.
+
+    Returns (mean, stderr, per-replica values (K,)); the stderr is that of the paired differences, i.e. of the
+    ensemble-mean objective's central difference.  ``run``: the keyword options of :func:`objective_replicas`.
+    """
+    check_wrt((name,))
+    value = float(getattr(params, name))
+    plus, status_plus = objective_replicas(params.replace(**{name: value + h}), states, **run)
+    minus, status_minus = objective_replicas(params.replace(**{name: value - h}), states, **run)
+    if status_plus != "complete" or status_minus != "complete":
+        raise RuntimeError(f"finite difference of {name}: {status_plus} / {status_minus}")
+    each = (plus - minus) / (2.0 * h)
+    mean, stderr = _mean_stderr(each)
+    return float(mean), float(stderr), each
+
+
+def kinetic_energy_jacobian(params: Params, states: State, wrt=DEFAULT_WRT, *, steps: int, dt: float,
+                            record_every: int, integrator: str = "verlet", window: float | None = None,
+                            t0: float = 0.0, guards: bool = True):
+    """Each replica's KE series (K, T) and its forward-mode Jacobian dKE(t_k)/dp (K, T, len(wrt)), with status.
+
+    One forward pass gives the derivative of the average over *every* horizon: the derivative of the mean of
+    KE over t_k <= T is the running mean of the Jacobian (what experiments/gradient_horizon.py uses).  With
+    ``window`` the tangents are reset at every window start (the truncated estimator of the module docstring).
+    """
+    states = as_ensemble(states)
+    x, p, static, dt_arr, t0_arr = _prepare(params, states, wrt, steps, dt, record_every, window, integrator,
+                                            guards, False, t0)
+    ke, jac, fault = jax.device_get(_series_jacobian_batch(x, p, states, dt_arr, t0_arr, **static))
+    return np.asarray(ke, np.float64), np.asarray(jac, np.float64), _status(fault)
