@@ -38,7 +38,7 @@ def geodesic_circle(theta, phi, radius, circle_radius, points: int = 24):
 
     x(psi) = R [n cos(a) + (cos(psi) e_theta + sin(psi) e_phi) sin(a)], a = circle_radius / R.
     """
-    theta, phi = np.asarray(theta)[..., None], np.asarray(phi)[..., None]
+    theta, phi = np.asarray(theta, np.float64)[..., None], np.asarray(phi, np.float64)[..., None]
     psi = np.linspace(0, 2 * np.pi, points, endpoint=False)
     a = (np.asarray(circle_radius) / radius)[..., None, None]
     n = _unit(theta, phi)
@@ -51,14 +51,14 @@ def geodesic_circle(theta, phi, radius, circle_radius, points: int = 24):
 def draw_sphere(ax, theta, phi, radius, latitude_deg, diameter=None, active=None, color=None,
                 elevation=20.0, azimuth=-60.0, title=None, cmap="viridis", color_label=None):
     """Draw disks on the sphere (visible hemisphere only), the sphere's outline and the two parallels."""
-    theta, phi = np.asarray(theta), np.asarray(phi)
+    theta, phi = np.asarray(theta, np.float64), np.asarray(phi, np.float64)  # float32 overflows in the projection
     active = np.ones(theta.shape, bool) if active is None else np.asarray(active, bool)
     diameter = np.ones(theta.shape) if diameter is None else np.asarray(diameter)
     right, up, toward = _view_basis(elevation, azimuth)
     keep = active & (_unit(theta, phi) @ toward > 0)
     circles = geodesic_circle(theta[keep], phi[keep], radius, 0.5 * diameter[keep])
     polys = np.stack([circles @ right, circles @ up], -1)
-    values = None if color is None else np.asarray(color)[keep]
+    values = None if color is None else np.asarray(color, np.float64)[keep]
     collection = PolyCollection(polys, array=values, cmap=cmap if values is not None else None,
                                 facecolors=None if values is not None else "tab:orange",
                                 edgecolors="k", linewidths=0.3)
@@ -118,6 +118,9 @@ ENERGY_ROWS = (
 )
 
 
+LOG_ROWS = ("kinetic_energy", "kinetic_energy_nonrotational")
+
+
 def figure_ke_curves(columns, path, *, suptitle=None, rows=ENERGY_ROWS):
     """Figs. 2-3: one column per study, one row per energy; mean over replicas, band = 1 standard error.
 
@@ -138,6 +141,8 @@ def figure_ke_curves(columns, path, *, suptitle=None, rows=ENERGY_ROWS):
                 ax.plot(spec["time"], mean, color=color, label=str(label), lw=1.3)
                 ax.fill_between(spec["time"], mean - err, mean + err, color=color, alpha=0.25, lw=0)
             ax.grid(alpha=0.3)
+            if name in LOG_ROWS:  # the late plateau is 1e-3..1e-5 of the peak: only a log axis shows it
+                ax.set_yscale("log")
             if col == 0:
                 ax.set_ylabel(label_y)
         axes[0, col].set_title(spec["title"], fontsize=10)
