@@ -7,6 +7,7 @@ netCDF attributes cannot hold booleans or None: flags are stored as 0/1 and an a
 
 from __future__ import annotations
 
+import contextlib
 import math
 import os
 import tempfile
@@ -115,14 +116,19 @@ def to_xarray(result, attrs: dict | None = None) -> xr.Dataset:
     return ds
 
 
-def write_netcdf(ds: xr.Dataset, path, encoding: dict | None = None):
-    """Write ``ds`` to ``path`` atomically (temporary file in the same folder, fsync, rename)."""
+@contextlib.contextmanager
+def atomic_output(path, suffix: str = ""):
+    """Yield a temporary name in ``path``'s folder; on success fsync it and rename it over ``path``.
+
+    A reader never sees a partial file, and a failed write (any exception, KeyboardInterrupt included) leaves
+    neither a temporary file nor a changed ``path``.
+    """
     path = os.fspath(path)
     folder = os.path.dirname(os.path.abspath(path))
-    fd, tmp = tempfile.mkstemp(prefix=".tmp-" + os.path.basename(path) + "-", suffix=".nc", dir=folder)
+    fd, tmp = tempfile.mkstemp(prefix=".tmp-" + os.path.basename(path) + "-", suffix=suffix, dir=folder)
     os.close(fd)
     try:
-        ds.to_netcdf(tmp, engine="netcdf4", format="NETCDF4", encoding=encoding)
+        yield tmp
         with open(tmp, "rb+") as handle:
             os.fsync(handle.fileno())
         os.replace(tmp, path)
@@ -130,6 +136,12 @@ def write_netcdf(ds: xr.Dataset, path, encoding: dict | None = None):
         if os.path.exists(tmp):
             os.unlink(tmp)
         raise
+
+
+def write_netcdf(ds: xr.Dataset, path, encoding: dict | None = None):
+    """Write ``ds`` to ``path`` atomically (temporary file in the same folder, fsync, rename)."""
+    with atomic_output(path, ".nc") as tmp:
+        ds.to_netcdf(tmp, engine="netcdf4", format="NETCDF4", encoding=encoding)
 
 
 def compressed_encoding(ds: xr.Dataset, level: int = 4, max_chunk_bytes: int = 4 << 20) -> dict:

@@ -24,7 +24,6 @@ import dataclasses
 import math
 import os
 import string
-import tempfile
 
 import numpy as np
 
@@ -198,10 +197,9 @@ def write_gsd(path, frames: Frames, params: Params):
         side = 2 * radius + 2 * dmax
         box = [side, side, side, 0.0, 0.0, 0.0]
         dimensions = 3
-    folder = os.path.dirname(os.path.abspath(path))
-    fd, tmp = tempfile.mkstemp(prefix=".tmp-" + os.path.basename(path) + "-", suffix=".gsd", dir=folder)
-    os.close(fd)
-    try:
+    from sphere_md.io import atomic_output
+
+    with atomic_output(path, ".gsd") as tmp:
         with gsd.hoomd.open(tmp, mode="w") as handle:
             for f in range(len(frames)):
                 vt = None if frames.v_theta is None else np.asarray(frames.v_theta[f], np.float64)[keep]
@@ -224,11 +222,4 @@ def write_gsd(path, frames: Frames, params: Params):
                     frame.particles.velocity = vel.astype(np.float32)
                 frame.log["sphere_md/time"] = np.array([frames.time[f]], np.float64)
                 handle.append(frame)
-        with open(tmp, "rb+") as fh:
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
     return path
