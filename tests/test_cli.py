@@ -8,30 +8,18 @@ The cases call the CLI's ``main`` in this process, the function the ``sphere-md`
 
 from __future__ import annotations
 
-import contextlib
-import io
 import os
 import re
 
 import numpy as np
 import pytest
 import xarray as xr
+from cli_helpers import invoke
 
-from sphere_md.cli import main
 from sphere_md.initial import MAX_AREA_FRACTION, area_fraction
 from sphere_md.params import Params, contact_time
 
 SMALL = ["--n", "4", "--steps", "20", "--record-every", "10", "--checkpoint-every", "10", "--no-progress"]
-
-
-def _invoke(argv):
-    err, out = io.StringIO(), io.StringIO()
-    with contextlib.redirect_stderr(err), contextlib.redirect_stdout(out):
-        try:
-            code = main(argv)
-        except SystemExit as exit_:  # argparse's own exit path
-            code = exit_.code
-    return code, err.getvalue()
 
 
 def _assert_clean_failure(code, stderr, folder, out, *words):
@@ -49,14 +37,14 @@ def _assert_clean_failure(code, stderr, folder, out, *words):
 @pytest.mark.parametrize("radius", ["0", "-3"])
 def test_zero_or_negative_radius(tmp_path, radius):
     out = tmp_path / "run.nc"
-    code, stderr = _invoke(["run", "--out", str(out), "--radius", radius, *SMALL])
+    code, stderr = invoke(["run", "--out", str(out), "--radius", radius, *SMALL])
     _assert_clean_failure(code, stderr, tmp_path, out, "radius", radius, "(0, inf)")
 
 
 @pytest.mark.parametrize("latitude", ["0", "90", "-10", "120"])
 def test_latitude_outside_the_open_interval(tmp_path, latitude):
     out = tmp_path / "run.nc"
-    code, stderr = _invoke(["run", "--out", str(out), "--latitude", latitude, *SMALL])
+    code, stderr = invoke(["run", "--out", str(out), "--latitude", latitude, *SMALL])
     _assert_clean_failure(code, stderr, tmp_path, out, "latitude", "(0, 90)")
 
 
@@ -66,7 +54,7 @@ def test_too_many_disks_for_the_band(tmp_path):
     n = int(MAX_AREA_FRACTION / area_fraction(params, 1)) + 1
     assert area_fraction(params, n) > MAX_AREA_FRACTION >= area_fraction(params, n - 1)
     out = tmp_path / "run.nc"
-    code, stderr = _invoke(["run", "--out", str(out), "--n", str(n), "--steps", "10", "--record-every", "10"])
+    code, stderr = invoke(["run", "--out", str(out), "--n", str(n), "--steps", "10", "--record-every", "10"])
     _assert_clean_failure(code, stderr, tmp_path, out, str(n), str(MAX_AREA_FRACTION), f"n <= {n - 1}")
 
 
@@ -74,10 +62,10 @@ def test_time_step_above_a_tenth_of_the_contact_time(tmp_path):
     t_c = float(contact_time(Params()))
     dt = 1.05 * t_c / 10
     out = tmp_path / "run.nc"
-    code, stderr = _invoke(["run", "--out", str(out), "--dt", f"{dt:.6g}", *SMALL])
+    code, stderr = invoke(["run", "--out", str(out), "--dt", f"{dt:.6g}", *SMALL])
     _assert_clean_failure(code, stderr, tmp_path, out, "t_c / 10", "--force")
     # just below the limit it runs (the rule is dt <= t_c / 10, not something stricter)
-    code, stderr = _invoke(["run", "--out", str(out), "--dt", f"{0.95 * t_c / 10:.6g}", *SMALL])
+    code, stderr = invoke(["run", "--out", str(out), "--dt", f"{0.95 * t_c / 10:.6g}", *SMALL])
     assert code == 0, stderr
     assert out.exists()
 
@@ -85,7 +73,7 @@ def test_time_step_above_a_tenth_of_the_contact_time(tmp_path):
 def test_missing_init_file(tmp_path):
     out = tmp_path / "run.nc"
     missing = tmp_path / "nowhere" / "state.nc"
-    code, stderr = _invoke(["run", "--out", str(out), "--init", str(missing), "--steps", "10", "--record-every", "10"])
+    code, stderr = invoke(["run", "--out", str(out), "--init", str(missing), "--steps", "10", "--record-every", "10"])
     _assert_clean_failure(code, stderr, tmp_path, out, "does not exist")
 
 
@@ -98,15 +86,15 @@ def test_foreign_init_files(tmp_path):
     text = folder / "notes.nc"  # not netCDF at all
     text.write_text("this is not a netCDF file\n")
     for path, word in ((foreign, "not written by sphere_md"), (text, "not a readable netCDF file")):
-        code, stderr = _invoke(["run", "--out", str(out), "--init", str(path), "--steps", "10", "--record-every", "10"])
+        code, stderr = invoke(["run", "--out", str(out), "--init", str(path), "--steps", "10", "--record-every", "10"])
         _assert_clean_failure(code, stderr, tmp_path, out, word)
 
 
 def test_init_restarts_from_a_written_file(tmp_path):
     """The positive control of the --init cases: a file this tool wrote is accepted, and the geometry is kept."""
     first, second = tmp_path / "a.nc", tmp_path / "b.nc"
-    assert _invoke(["run", "--out", str(first), "--radius", "6", *SMALL])[0] == 0
-    code, stderr = _invoke(["run", "--out", str(second), "--init", str(first), "--steps", "10", "--record-every", "10",
+    assert invoke(["run", "--out", str(first), "--radius", "6", *SMALL])[0] == 0
+    code, stderr = invoke(["run", "--out", str(second), "--init", str(first), "--steps", "10", "--record-every", "10",
                             "--no-progress"])
     assert code == 0, stderr
     with xr.open_dataset(first) as a, xr.open_dataset(second) as b:
@@ -114,7 +102,7 @@ def test_init_restarts_from_a_written_file(tmp_path):
         np.testing.assert_allclose(b.kinetic_energy.values[0], a.kinetic_energy.values[-1], rtol=1e-5)
     # a geometry option that contradicts the file is refused
     third = tmp_path / "c.nc"
-    code, stderr = _invoke(["run", "--out", str(third), "--init", str(first), "--radius", "7", "--steps", "10",
+    code, stderr = invoke(["run", "--out", str(third), "--init", str(first), "--radius", "7", "--steps", "10",
                             "--record-every", "10"])
     _assert_clean_failure(code, stderr, tmp_path, third, "radius")
 
@@ -124,7 +112,7 @@ def test_forced_huge_dt_stops_with_the_step_and_keeps_its_records(tmp_path):
 
     Same N, steps per record and checkpoint interval as the other runs here (one compiled program)."""
     out = tmp_path / "run.nc"
-    code, stderr = _invoke(["run", "--out", str(out), "--n", "4", "--dt", "0.2", "--force", "--steps", "400",
+    code, stderr = invoke(["run", "--out", str(out), "--n", "4", "--dt", "0.2", "--force", "--steps", "400",
                             "--record-every", "10", "--checkpoint-every", "10", "--no-progress"])
     assert "Traceback" not in stderr
     assert code == 3, stderr

@@ -4,8 +4,6 @@ and nothing is written or overwritten."""
 
 from __future__ import annotations
 
-import contextlib
-import io
 import math
 import os
 
@@ -13,23 +11,13 @@ import netCDF4
 import numpy as np
 import pytest
 import xarray as xr
+from cli_helpers import invoke
 
-from sphere_md.cli import main
 from sphere_md.params import Params, theta_bounds
 from sphere_md.simulation import simulate
 from sphere_md.state import make_state
 
 SMALL = ["--radius", "5", "--n", "4", "--steps", "40", "--record-every", "10", "--x64", "--no-progress"]
-
-
-def _invoke(argv):
-    err, out = io.StringIO(), io.StringIO()
-    with contextlib.redirect_stderr(err), contextlib.redirect_stdout(out):
-        try:
-            code = main(argv)
-        except SystemExit as exit_:
-            code = exit_.code
-    return code, err.getvalue()
 
 
 def _assert_one_line_failure(code, err):
@@ -43,7 +31,7 @@ def _assert_one_line_failure(code, err):
 def good_run(tmp_path_factory):
     folder = tmp_path_factory.mktemp("faults")
     path = folder / "good.nc"
-    code, err = _invoke(["run", *SMALL, "--out", str(path)])
+    code, err = invoke(["run", *SMALL, "--out", str(path)])
     assert code == 0, err
     return path
 
@@ -91,7 +79,7 @@ def test_guard_non_finite_state_via_cli(tmp_path):
     """A forced run with an absurd dt (--dt 0.5, t_c ~ 0.07) blows up; the file keeps the records before the
     fault, says 'failed: ...' with the step, and the exit status is 3."""
     path = tmp_path / "blowup.nc"
-    code, err = _invoke(["run", "--radius", "5", "--n", "60", "--latitude", "30", "--steps", "400",
+    code, err = invoke(["run", "--radius", "5", "--n", "60", "--latitude", "30", "--steps", "400",
                          "--record-every", "2", "--dt", "0.05", "--force", "--x64", "--no-progress", "--speed", "5",
                          "--out", str(path)])
     assert code == 3, err
@@ -128,7 +116,7 @@ def test_bad_init_file_is_refused_and_nothing_is_written(kind, good_run, tmp_pat
     elif kind == "text":
         bad.write_text("this is not netCDF\n")
     out = tmp_path / "out.nc"
-    code, err = _invoke(["run", "--init", str(bad), "--steps", "20", "--record-every", "10", "--x64",
+    code, err = invoke(["run", "--init", str(bad), "--steps", "20", "--record-every", "10", "--x64",
                          "--no-progress", "--out", str(out)])
     _assert_one_line_failure(code, err)
     assert str(bad.name) in err or kind == "missing" and "does not exist" in err
@@ -146,7 +134,7 @@ def test_bad_resume_file_is_refused_and_left_untouched(kind, good_run, tmp_path)
     else:
         bad.write_bytes(good_run.read_bytes())  # a finished run: nothing to resume
     before = bad.read_bytes()
-    code, err = _invoke(["run", "--resume", str(bad), "--no-progress"])
+    code, err = invoke(["run", "--resume", str(bad), "--no-progress"])
     _assert_one_line_failure(code, err)
     if kind == "complete":
         assert "complete" in err

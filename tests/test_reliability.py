@@ -3,18 +3,15 @@ half-written file (property-based, hypothesis), and the same seed gives identica
 
 from __future__ import annotations
 
-import contextlib
-import io
 import math
 import os
 
 import numpy as np
 import pytest
 import xarray as xr
+from cli_helpers import invoke
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
-
-from sphere_md.cli import main
 
 VALID = {"--radius": "6", "--latitude": "45", "--n": "2", "--dt": "1e-3", "--steps": "10", "--record-every": "5"}
 INVALID = {
@@ -48,17 +45,6 @@ def command_lines(draw):
     return argv
 
 
-def _invoke(argv):
-    err = io.StringIO()
-    out = io.StringIO()
-    with contextlib.redirect_stderr(err), contextlib.redirect_stdout(out):
-        try:
-            code = main(argv)
-        except SystemExit as exit_:  # argparse's own exit path
-            code = exit_.code
-    return code, err.getvalue()
-
-
 @settings(max_examples=30, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture,
                                                                   HealthCheck.too_slow])
 @given(argv=command_lines())
@@ -66,7 +52,7 @@ def test_cli_either_succeeds_or_fails_cleanly(tmp_path, argv):
     out = tmp_path / f"run-{abs(hash(tuple(argv)))}.nc"
     if out.exists():
         out.unlink()
-    code, stderr = _invoke(["run", "--out", str(out), "--no-progress", *argv])
+    code, stderr = invoke(["run", "--out", str(out), "--no-progress", *argv])
     assert "Traceback" not in stderr
     leftovers = [p for p in os.listdir(tmp_path) if p.startswith(".tmp-")]
     assert not leftovers, f"temporary files left behind: {leftovers}"
@@ -86,16 +72,16 @@ def test_cli_either_succeeds_or_fails_cleanly(tmp_path, argv):
 
 
 def test_error_message_names_value_and_range(tmp_path):
-    code, stderr = _invoke(["run", "--out", str(tmp_path / "x.nc"), "--radius", "-2"])
+    code, stderr = invoke(["run", "--out", str(tmp_path / "x.nc"), "--radius", "-2"])
     assert code == 2
     assert "-2" in stderr and "radius" in stderr and "(0, inf)" in stderr
-    code, stderr = _invoke(["run", "--out", str(tmp_path / "x.nc"), "--dt", "0.05"])
+    code, stderr = invoke(["run", "--out", str(tmp_path / "x.nc"), "--dt", "0.05"])
     assert code == 2 and "t_c / 10" in stderr and "--force" in stderr
 
 
 def test_forced_warning_is_one_line(tmp_path):
     out = tmp_path / "forced.nc"
-    code, stderr = _invoke(["run", "--out", str(out), "--n", "2", "--steps", "10", "--record-every", "5",
+    code, stderr = invoke(["run", "--out", str(out), "--n", "2", "--steps", "10", "--record-every", "5",
                             "--dt", "0.006", "--force", "--no-progress"])
     assert code == 0
     lines = [line for line in stderr.splitlines() if line.strip()]
@@ -108,7 +94,7 @@ def test_same_seed_gives_identical_variables(tmp_path, x64):
     for path in paths:
         argv = ["run", "--out", str(path), "--n", "12", "--steps", "200", "--record-every", "50", "--seed", "3",
                 "--no-progress"] + (["--x64"] if x64 else [])
-        assert _invoke(argv)[0] == 0
+        assert invoke(argv)[0] == 0
     with xr.open_dataset(paths[0]) as a, xr.open_dataset(paths[1]) as b:
         assert set(a.data_vars) == set(b.data_vars)
         for name in a.data_vars:
