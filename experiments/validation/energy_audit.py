@@ -21,7 +21,7 @@ import time
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
 import numpy as np  # noqa: E402
-from energy_conservation import RADIUS, N, order, residual, run  # noqa: E402
+from energy_conservation import RADIUS, N, order_passes, residual, run  # noqa: E402
 
 import sphere_md as sm  # noqa: E402
 
@@ -48,12 +48,8 @@ def main(argv=None):
           f"KE(0) = {s['kinetic_energy'][0]:.4g}, W(end) = {w[-1]:.4g}; residual / (KE0 + W_end) = "
           f"{res / budget:.3e} (limit 1e-3); W non-decreasing: {monotone}; max pair dissipative power "
           f"{pair_power:.2e} (<= 0 expected): {'pass' if ok else 'FAIL'}", flush=True)
-    print(f"order over T = {args.horizon:g}, {args.seeds} seeds:", flush=True)
-    slopes = order(PAPER, args.order_dt, args.horizon, range(args.seeds))
-    median = float(np.median(slopes))
-    ok_order = median >= 1.8
-    print(f"median slope {median:.3f} (min {slopes.min():.3f}, max {slopes.max():.3f}; limit 1.8: "
-          f"{'pass' if ok_order else 'FAIL'}); wall time {time.perf_counter() - started:.0f} s")
+    ok_order = order_passes(PAPER, args.order_dt, args.horizon, args.seeds)
+    print(f"wall time {time.perf_counter() - started:.0f} s")
     return 0 if ok and ok_order else 1
 
 

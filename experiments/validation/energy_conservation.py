@@ -58,6 +58,17 @@ def order(params, dt, horizon, seeds):
     return np.array(slopes)
 
 
+def order_passes(params, dt, horizon, n_seeds, limit=1.8) -> bool:
+    """Print the per-seed order fits and their median; True when the median slope is at least ``limit``."""
+    print(f"order over T = {horizon:g}, {n_seeds} seeds:", flush=True)
+    slopes = order(params, dt, horizon, range(n_seeds))
+    median = float(np.median(slopes))
+    ok = median >= limit
+    print(f"median slope {median:.3f} (min {slopes.min():.3f}, max {slopes.max():.3f}; limit {limit:g}: "
+          f"{'pass' if ok else 'FAIL'})", flush=True)
+    return ok
+
+
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--seeds", type=int, default=8)
@@ -73,12 +84,8 @@ def main(argv=None):
     print(f"item 1, N = {N}, R = {RADIUS:g}, dt = {args.dt:g}, {args.steps} steps: max|E - E0| = {error:.4g}, "
           f"KE(0) = {s['kinetic_energy'][0]:.4g}, max KE = {ke_max:.4g}, max contacts = {int(s['n_contacts'].max())}; "
           f"max|E - E0| / max KE = {error / ke_max:.3e} (limit 1e-3: {'pass' if ok_error else 'FAIL'})", flush=True)
-    print(f"order over T = {args.horizon:g}, {args.seeds} seeds:", flush=True)
-    slopes = order(CONSERVATIVE, args.dt, args.horizon, range(args.seeds))
-    median = float(np.median(slopes))
-    ok_order = median >= 1.8
-    print(f"median slope {median:.3f} (min {slopes.min():.3f}, max {slopes.max():.3f}; limit 1.8: "
-          f"{'pass' if ok_order else 'FAIL'}); wall time {time.perf_counter() - started:.0f} s")
+    ok_order = order_passes(CONSERVATIVE, args.dt, args.horizon, args.seeds)
+    print(f"wall time {time.perf_counter() - started:.0f} s")
     return 0 if ok_error and ok_order else 1
 
 

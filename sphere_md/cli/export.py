@@ -26,22 +26,17 @@ def add_parser(sub):
     return p
 
 
-def _check_target(path: str, option: str):
-    folder = os.path.dirname(os.path.abspath(path))
-    if not os.path.isdir(folder):
-        raise InputError(f"{option} {path!r}: folder {folder!r} does not exist")
-
-
 def export_command(args) -> int:
     from sphere_md import analysis
+    from sphere_md.cli.run import check_output_path
     from sphere_md.io import FileFormatError, open_sphere_md, write_netcdf
     from sphere_md.trajectory import frames_from_dataset, write_gsd
 
     if args.gsd is None and args.observables is None:
         raise InputError("nothing to export: give --gsd TRAJ.gsd and/or --observables OBS.nc")
-    for path, option in ((args.gsd, "--gsd"), (args.observables, "--observables")):
+    for path, option, example in ((args.gsd, "--gsd", "traj.gsd"), (args.observables, "--observables", "obs.nc")):
         if path is not None:
-            _check_target(path, option)
+            check_output_path(path, option, example)
     ds = open_sphere_md(args.file)
     if "particle" not in ds.dims or "theta" not in ds or ds["theta"].dims != ("particle",):
         raise FileFormatError(f"{args.file!r} is not a run file (export works on files of sphere-md run)")

@@ -56,14 +56,15 @@ def add_checkpoint_options(p):
                         "20000)")
 
 
-def check_output_path(path: str):
+def check_output_path(path: str, option: str = "--out", example: str = "run.nc"):
+    """An output file name whose folder exists and is writable (``option`` names it in the message)."""
     folder = os.path.dirname(os.path.abspath(path))
     if not os.path.isdir(folder):
-        raise InputError(f"--out {path!r}: folder {folder!r} does not exist")
+        raise InputError(f"{option} {path!r}: folder {folder!r} does not exist")
     if not os.access(folder, os.W_OK):
-        raise InputError(f"--out {path!r}: folder {folder!r} is not writable")
+        raise InputError(f"{option} {path!r}: folder {folder!r} is not writable")
     if os.path.isdir(path):
-        raise InputError(f"--out {path!r} is a folder; give a file name such as run.nc")
+        raise InputError(f"{option} {path!r} is a folder; give a file name such as {example}")
 
 
 def default_checkpoint_every(steps: int, record_every: int) -> int:
