@@ -42,7 +42,8 @@ class Interactions(NamedTuple):
     injected_power      power delivered by the driven wall [same units]
     potential_energy    gravity + elastic contact + elastic wall energy [m g d]
     n_contacts          number of touching disk pairs
-    max_overlap_ratio   per disk, max over its contacts of delta / d_ij (the guard stops a run above 1/2), (N,)
+    max_overlap_ratio   max over contacts of delta / d_ij (the guard stops a run above 1/2), scalar
+    max_overlap_disk    the disk of that contact (the smaller index of the first such pair in row order)
     min_wall_gap        per disk, distance of the centre inside the band [d] (< 0: outside), (N,)
     max_pair_power      max over pairs of the power of that pair's dissipative forces (> 0 exposes a law that
                         is not purely dissipative, such as the frame-difference ablation)
@@ -54,6 +55,7 @@ class Interactions(NamedTuple):
     potential_energy: jnp.ndarray
     n_contacts: jnp.ndarray
     max_overlap_ratio: jnp.ndarray
+    max_overlap_disk: jnp.ndarray
     min_wall_gap: jnp.ndarray
     max_pair_power: jnp.ndarray
 
@@ -72,7 +74,6 @@ def contact_pair_terms(pos_i, pos_j, vel_i, vel_j, diam_i, diam_j, mass_i, mass_
     m_e = 2.0 * mass_i * mass_j / (mass_i + mass_j)
     overlap = d_ij - s
     touching = pair_mask & (overlap > 0)
-    delta = jnp.where(touching, overlap, 0.0)
 
     if params.ablation == "frame-difference" and not params.flat:
         # The mistake of physics.md section 3: v_j's (v_theta, v_phi) components re-used in i's frame.
@@ -86,6 +87,54 @@ def contact_pair_terms(pos_i, pos_j, vel_i, vel_j, diam_i, diam_j, mass_i, mass_
         s_dot = -jnp.sum(vel_i * t_ij, -1) - jnp.sum(vel_j * t_ji, -1)
         v_s = jnp.sum((vel_i - vel_j) * b, -1)
 
+    elastic, energy, normal, shear = _normal_and_shear(overlap, touching, s_dot, v_s, m_e, params)
+    normal_dissipative = normal - elastic
+    shear_force = shear[..., None] * b
+    force = -normal[..., None] * t_ij + shear_force
+    dissipative_force = -normal_dissipative[..., None] * t_ij + shear_force
+    power = jnp.sum(dissipative_force * vel_i, -1)
+    return force, power, energy, touching, jnp.where(touching, overlap / d_ij, 0.0)
+
+
+def contact_pair_forces(pos_i, pos_j, vel_i, vel_j, diam_i, diam_j, mass_i, mass_j, pair_mask, params: Params,
+                        frames_i=None, frames_j=None):
+    """The disk-disk law evaluated once per unordered pair (i, j), for both disks (the half-list pair loop).
+
+    The same law as :func:`contact_pair_terms` (module docstring), with one geometry evaluation for the pair:
+    j sees the mirror geometry t_ji and b_ji = n_j x n_i / |.| = -b, the same s_dot and the same
+    v_s = (v_j - v_i) . b_ji, hence the same F_n and F_s:
+
+        force_i = -F_n t_ij + F_s b,    force_j = -F_n t_ji - F_s b
+        pair_power = F_diss,i . v_i + F_diss,j . v_j = (F_n - K_n delta) ds/dt + F_s v_s   (<= 0)
+
+    Returns (force_i (..., 3), force_j (..., 3), pair_power (...), elastic_energy (...) (once per pair),
+    touching (...), overlap_ratio (...)) [m g, m g^(3/2) d^(1/2), m g d].  The frame-difference ablation is
+    not symmetric between the two ends, so it is evaluated from each end with :func:`contact_pair_terms`.
+    """
+    if params.ablation == "frame-difference" and not params.flat:
+        force_i, power_i, energy, touching, ratio = contact_pair_terms(
+            pos_i, pos_j, vel_i, vel_j, diam_i, diam_j, mass_i, mass_j, pair_mask, params, frames_i, frames_j)
+        force_j, power_j, *_ = contact_pair_terms(
+            pos_j, pos_i, vel_j, vel_i, diam_j, diam_i, mass_j, mass_i, pair_mask, params, frames_j, frames_i)
+        return force_i, force_j, power_i + power_j, energy, touching, ratio
+    s, t_ij, t_ji, b = pair_geometry(pos_i, pos_j, params.radius, params.flat)
+    d_ij = 0.5 * (diam_i + diam_j)
+    m_e = 2.0 * mass_i * mass_j / (mass_i + mass_j)
+    overlap = d_ij - s
+    touching = pair_mask & (overlap > 0)
+    s_dot = -jnp.sum(vel_i * t_ij, -1) - jnp.sum(vel_j * t_ji, -1)
+    v_s = jnp.sum((vel_i - vel_j) * b, -1)
+    elastic, energy, normal, shear = _normal_and_shear(overlap, touching, s_dot, v_s, m_e, params)
+    shear_force = shear[..., None] * b
+    force_i = -normal[..., None] * t_ij + shear_force
+    force_j = -normal[..., None] * t_ji - shear_force
+    pair_power = (normal - elastic) * s_dot + shear * v_s
+    return force_i, force_j, pair_power, energy, touching, jnp.where(touching, overlap / d_ij, 0.0)
+
+
+def _normal_and_shear(overlap, touching, s_dot, v_s, m_e, params: Params):
+    """(elastic part K_n delta, elastic energy, F_n, F_s) of touching pairs (0 elsewhere); module docstring."""
+    delta = jnp.where(touching, overlap, 0.0)
     if params.contact_law == "hertz":
         # sqrt of a masked argument: sqrt'(0) = inf would make the forward-mode tangent 0 * inf = NaN.
         sqrt_delta = jnp.where(touching, jnp.sqrt(jnp.where(touching, overlap, 1.0)), 0.0)
@@ -98,21 +147,16 @@ def contact_pair_terms(pos_i, pos_j, vel_i, vel_j, diam_i, diam_j, mass_i, mass_
     if params.clamp_normal:
         normal = jnp.maximum(normal, 0.0)
     normal = jnp.where(touching, normal, 0.0)
-    normal_dissipative = normal - elastic
     shear = -jnp.sign(v_s) * jnp.minimum(m_e * params.gamma_s * jnp.abs(v_s), params.mu * jnp.abs(normal))
     shear = jnp.where(touching, shear, 0.0)
-
-    shear_force = shear[..., None] * b
-    force = -normal[..., None] * t_ij + shear_force
-    dissipative_force = -normal_dissipative[..., None] * t_ij + shear_force
-    power = jnp.sum(dissipative_force * vel_i, -1)
-    return force, power, energy, touching, jnp.where(touching, overlap / d_ij, 0.0)
+    return elastic, energy, normal, shear
 
 
 def all_pairs(pos, vel, active, diameter, mass, params: Params, frames=None):
     """The pair loop over all N^2 ordered pairs (i != j, both active); :func:`interactions` uses it by default.
 
-    Returns (force (N, 3), dissipated_power, elastic_energy, n_contacts, max_overlap_ratio (N,), max_pair_power).
+    Returns (force (N, 3), dissipated_power, elastic_energy, n_contacts, (max_overlap_ratio, its disk),
+    max_pair_power).
     """
     n = pos.shape[0]
     pair_mask = active[:, None] & active[None, :] & ~jnp.eye(n, dtype=bool)
@@ -125,7 +169,18 @@ def all_pairs(pos, vel, active, diameter, mass, params: Params, frames=None):
         diameter[:, None], diameter[None, :], mass[:, None], mass[None, :], pair_mask, params, fi, fj)
     pair_power = power + power.T
     return (jnp.sum(force, axis=1), -jnp.sum(power), 0.5 * jnp.sum(energy),
-            jnp.sum(touching) // 2, jnp.max(ratio, axis=1, initial=0.0), jnp.max(pair_power, initial=0.0))
+            jnp.sum(touching) // 2, _deepest(jnp.triu(ratio, 1).reshape(-1), n), jnp.max(pair_power, initial=0.0))
+
+
+def _deepest(ratio, n, rows=None):
+    """(max overlap ratio, the disk of that pair): ``ratio`` flat over pairs in row order, ``rows`` their first
+    disk (default: an N x N matrix flattened, row = index // N; all_pairs passes its upper triangle, so both
+    loops name the smaller index of the deepest pair, its ratio computed from that end)."""
+    if ratio.size == 0:
+        return jnp.zeros((), ratio.dtype), jnp.zeros((), jnp.int32)
+    k = jnp.argmax(ratio)
+    disk = k // n if rows is None else rows[k]
+    return jnp.maximum(ratio[k], 0.0), disk.astype(jnp.int32)
 
 
 def wall_drive(params: Params, t):
@@ -183,7 +238,7 @@ def interactions(pos, vel, active, diameter, mass, params: Params, t, neighbors=
         from sphere_md.neighbors import neighbor_pairs  # import here: neighbors builds on this module
 
         pair_loop = neighbor_pairs(pos, vel, active, diameter, mass, params, neighbors, frames)
-    f_pair, diss_pair, e_pair, n_contacts, max_ratio, max_pair_power = pair_loop
+    f_pair, diss_pair, e_pair, n_contacts, (max_ratio, max_disk), max_pair_power = pair_loop
     f_wall, diss_wall, injected, e_wall, wall_gap = wall_terms(pos, vel, active, diameter, mass, params, t)
     f_gravity = -(params.gravity * mass * act)[..., None] * up_tangent(pos, params.flat)
     e_gravity = jnp.sum(params.gravity * mass * act * height(pos, params.radius, params.flat))
@@ -194,6 +249,7 @@ def interactions(pos, vel, active, diameter, mass, params: Params, t, neighbors=
         potential_energy=e_gravity + e_pair + e_wall,
         n_contacts=n_contacts,
         max_overlap_ratio=max_ratio,
+        max_overlap_disk=max_disk,
         min_wall_gap=wall_gap,
         max_pair_power=max_pair_power,
     )

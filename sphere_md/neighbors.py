@@ -24,10 +24,14 @@ again for the values it is given (and flags ``overflow`` if not).
 Build: positions -> cell ids -> argsort (cell starts and counts) -> per disk, the candidates of the 3 x 3
 cells (``cell_capacity`` slots each) -> exact geodesic-distance filter (:func:`sphere_md.space.pair_geometry`)
 with cutoff = d_max + skin -> a dense (N, K) index array, fill value N (jax-md's Dense convention), in cell
-order; each pair appears in both rows (a full, symmetric list, so the pair loop needs no scatter).  The
+order; each pair appears in both rows (a full, symmetric list).  From it, the half list: every unordered pair
+once, (pair_i, pair_j) with i < j, in row order, padded with N to the static ``max_pairs``; the pair loop runs
+over it (one law evaluation per pair, both disks' forces scattered with segment sums: measured 2.4x faster
+than the dense rows at N = 16 000, whose K is the largest row count, about twice the mean).  The
 ``overflow`` flag is set (and stays set) when a cell holds more than ``cell_capacity`` disks, a disk has more
-than K neighbours, or the grid is too fine for the band: the caller MUST check it after a chunk of steps and,
-if set, re-allocate (:func:`reallocate`) and redo the chunk.  Pairs are never dropped silently.
+than K neighbours, there are more than ``max_pairs`` pairs, or the grid is too fine for the band: the caller
+MUST check it after a chunk of steps and, if set, re-allocate (:func:`reallocate`) and redo the chunk.  Pairs
+are never dropped silently.
 
 Verlet skin: the list keeps the positions of its last build.  The run loop
 (:func:`sphere_md.simulation.scan_records`) calls :func:`update` at the start of every step, which rebuilds
@@ -64,7 +68,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from sphere_md._pytree import dataclass, static_field
-from sphere_md.forces import contact_pair_terms
+from sphere_md.forces import _deepest, contact_pair_forces
 from sphere_md.params import Params, theta_bounds
 from sphere_md.space import angles_of
 
@@ -81,9 +85,9 @@ class NeighborList:
     """A dense, symmetric neighbor list (per system; under vmap every leaf gets a leading member axis).
 
     idx            (N, K) int32: the neighbours j of disk i (geodesic distance < cutoff at the last build),
-                   padded with N
-    reverse        (N, K) int32: the slot of i in row idx[i, k] (so power[j, reverse] is the partner's side
-                   of the pair); 0 in padding slots
+                   padded with N, each row sorted
+    pair_i, pair_j (P,) int32: the half list, each pair of ``idx`` once with i < j, in row order, padded with
+                   N (P = max_pairs, static)
     reference      (N, 3): positions at the last build
     active         (N,) bool: the active mask at the last build
     cutoff         d_max + skin [d], the list's radius
@@ -93,6 +97,7 @@ class NeighborList:
     n_builds       number of builds since allocation (int32)
     max_occupancy  the largest cell occupancy seen at any build (exact, also when over capacity)
     max_count      the largest number of neighbours of a disk seen at any build (exact unless a cell overflowed)
+    max_pair_count the largest number of pairs seen at any build (exact unless a cell or a row overflowed)
     max_step       the largest displacement of a disk within one step seen by :func:`check_step` [d] (R times the
                    chord of the unit normals on the sphere, <= the geodesic; the distance on the strip)
     cell_capacity  static: slots per cell
@@ -100,7 +105,8 @@ class NeighborList:
     """
 
     idx: jnp.ndarray
-    reverse: jnp.ndarray
+    pair_i: jnp.ndarray
+    pair_j: jnp.ndarray
     reference: jnp.ndarray
     active: jnp.ndarray
     cutoff: jnp.ndarray
@@ -109,6 +115,7 @@ class NeighborList:
     n_builds: jnp.ndarray
     max_occupancy: jnp.ndarray
     max_count: jnp.ndarray
+    max_pair_count: jnp.ndarray
     max_step: jnp.ndarray
     cell_capacity: int = static_field(default=1)
     grid: tuple = static_field(default=(1, 1))
@@ -117,6 +124,11 @@ class NeighborList:
     def max_neighbors(self) -> int:
         """K, the static number of neighbour slots per disk."""
         return self.idx.shape[-1]
+
+    @property
+    def max_pairs(self) -> int:
+        """P, the static number of slots of the half list."""
+        return self.pair_i.shape[-1]
 
 
 # --- the chart and the cells -----------------------------------------------------------------------------
@@ -257,16 +269,28 @@ def _close_candidates(pos, active, params: Params, grid, cell_capacity, cutoff):
     return cand, close, max_occupancy
 
 
-def _reverse_slots(idx):
-    """For each slot (i, k) with j = idx[i, k], the slot k' of i in row j (0 where none or padding)."""
-    n = idx.shape[0]
-    j = jnp.where(idx < n, idx, 0)
-    match = idx[j] == jnp.arange(n, dtype=idx.dtype)[:, None, None]              # (N, K, K)
-    return jnp.argmax(match, axis=-1).astype(jnp.int32)
+def half_list(idx, max_pairs: int | None = None):
+    """The half list of a dense symmetric (N, K) list: (pair_i, pair_j, count), each pair once with i < j.
+
+    Pairs in row order (i ascending, then the row's order), padded with N to ``max_pairs`` slots (default
+    N K, which always suffices); ``count`` is the number of pairs (more than ``max_pairs``: the excess is
+    dropped and the caller flags an overflow).
+    """
+    n, k = idx.shape
+    max_pairs = n * k if max_pairs is None else max_pairs
+    rows = jnp.broadcast_to(jnp.arange(n, dtype=jnp.int32)[:, None], idx.shape)
+    owned = (idx < n) & (idx > rows)
+    per_row = jnp.sum(owned, axis=1, dtype=jnp.int32)
+    start = jnp.cumsum(per_row) - per_row
+    slot = jnp.where(owned, start[:, None] + jnp.cumsum(owned, axis=1, dtype=jnp.int32) - 1, max_pairs)
+    fill = jnp.full((max_pairs,), n, jnp.int32)
+    pair_i = fill.at[slot.reshape(-1)].set(rows.reshape(-1), mode="drop")
+    pair_j = fill.at[slot.reshape(-1)].set(idx.reshape(-1).astype(jnp.int32), mode="drop")
+    return pair_i, pair_j, jnp.sum(per_row)
 
 
-def _build(pos, active, params: Params, cutoff, grid, cell_capacity, max_neighbors):
-    """One build: (idx, reverse, overflow, max_occupancy, max_count) at these positions."""
+def _build(pos, active, params: Params, cutoff, grid, cell_capacity, max_neighbors, max_pairs):
+    """One build: (idx, pair_i, pair_j, overflow, max_occupancy, max_count, pair count) at these positions."""
     n = pos.shape[0]
     cand, close, max_occupancy = _close_candidates(pos, active, params, grid, cell_capacity, cutoff)
     # Compaction: sort each row's candidate ids with the rejected ones replaced by N and keep the first K
@@ -276,19 +300,23 @@ def _build(pos, active, params: Params, cutoff, grid, cell_capacity, max_neighbo
     if idx.shape[1] < max_neighbors:
         idx = jnp.pad(idx, ((0, 0), (0, max_neighbors - idx.shape[1])), constant_values=n)
     max_count = jnp.max(count, initial=0)
-    overflow = (max_occupancy > cell_capacity) | (max_count > max_neighbors) | ~_grid_ok(params, cutoff, grid)
-    return idx, _reverse_slots(idx), overflow, max_occupancy.astype(jnp.int32), max_count.astype(jnp.int32)
+    pair_i, pair_j, pair_count = half_list(idx, max_pairs)
+    overflow = ((max_occupancy > cell_capacity) | (max_count > max_neighbors) | (pair_count > max_pairs)
+                | ~_grid_ok(params, cutoff, grid))
+    return (idx, pair_i, pair_j, overflow, max_occupancy.astype(jnp.int32), max_count.astype(jnp.int32),
+            pair_count.astype(jnp.int32))
 
 
 # --- the public API --------------------------------------------------------------------------------------
 
 def rebuild(nbrs: NeighborList, pos, active, params: Params) -> NeighborList:
     """Rebuild the list at ``pos`` now (jit/scan-safe); ``overflow`` is or-ed with this build's."""
-    idx, reverse, overflow, occupancy, count = _build(pos, active, params, nbrs.cutoff, nbrs.grid,
-                                                      nbrs.cell_capacity, nbrs.max_neighbors)
-    return NeighborList(idx, reverse, pos, active, nbrs.cutoff, nbrs.skin, nbrs.overflow | overflow,
+    idx, pair_i, pair_j, overflow, occupancy, count, pair_count = _build(
+        pos, active, params, nbrs.cutoff, nbrs.grid, nbrs.cell_capacity, nbrs.max_neighbors, nbrs.max_pairs)
+    return NeighborList(idx, pair_i, pair_j, pos, active, nbrs.cutoff, nbrs.skin, nbrs.overflow | overflow,
                         nbrs.n_builds + 1, jnp.maximum(nbrs.max_occupancy, occupancy),
-                        jnp.maximum(nbrs.max_count, count), nbrs.max_step, nbrs.cell_capacity, nbrs.grid)
+                        jnp.maximum(nbrs.max_count, count), jnp.maximum(nbrs.max_pair_count, pair_count),
+                        nbrs.max_step, nbrs.cell_capacity, nbrs.grid)
 
 
 def needs_rebuild(nbrs: NeighborList, pos, active, params: Params):
@@ -346,31 +374,33 @@ def _max_occupancy(pos, active, params, grid, batched):
 
 @functools.partial(jax.jit, static_argnames=("grid", "cell_capacity", "batched"))
 def _max_count(pos, active, params, cutoff, grid, cell_capacity, batched):
+    """(largest row count, number of unordered pairs) at pos."""
     def one(p, a, q):
-        return jnp.max(jnp.sum(_close_candidates(p, a, q, grid, cell_capacity, cutoff.astype(p.dtype))[1], 1),
-                       initial=0)
+        per_row = jnp.sum(_close_candidates(p, a, q, grid, cell_capacity, cutoff.astype(p.dtype))[1], 1)
+        return jnp.max(per_row, initial=0), jnp.sum(per_row) // 2
 
     return _maybe_vmap(one, batched)(pos, active, params)
 
 
-@functools.partial(jax.jit, static_argnames=("grid", "cell_capacity", "max_neighbors", "batched"))
-def _fresh(pos, active, params, cutoff, skin, grid, cell_capacity, max_neighbors, batched):
+@functools.partial(jax.jit, static_argnames=("grid", "cell_capacity", "max_neighbors", "max_pairs", "batched"))
+def _fresh(pos, active, params, cutoff, skin, grid, cell_capacity, max_neighbors, max_pairs, batched):
     def one(p, a, q):
         n = p.shape[0]
+        zero = jnp.zeros((), jnp.int32)
         nbrs = NeighborList(
-            idx=jnp.full((n, max_neighbors), n, jnp.int32), reverse=jnp.zeros((n, max_neighbors), jnp.int32),
-            reference=p, active=a, cutoff=cutoff.astype(p.dtype), skin=skin.astype(p.dtype),
-            overflow=jnp.asarray(False), n_builds=jnp.zeros((), jnp.int32),
-            max_occupancy=jnp.zeros((), jnp.int32), max_count=jnp.zeros((), jnp.int32),
-            max_step=jnp.zeros((), p.dtype), cell_capacity=cell_capacity, grid=grid)
+            idx=jnp.full((n, max_neighbors), n, jnp.int32), pair_i=jnp.full((max_pairs,), n, jnp.int32),
+            pair_j=jnp.full((max_pairs,), n, jnp.int32), reference=p, active=a, cutoff=cutoff.astype(p.dtype),
+            skin=skin.astype(p.dtype), overflow=jnp.asarray(False), n_builds=zero, max_occupancy=zero,
+            max_count=zero, max_pair_count=zero, max_step=jnp.zeros((), p.dtype), cell_capacity=cell_capacity,
+            grid=grid)
         return rebuild(nbrs, p, a, q)
 
     return _maybe_vmap(one, batched)(pos, active, params)
 
 
 def allocate(pos, active, diameter, params: Params, skin: float = 0.3, capacity_multiplier: float = 1.25,
-             cell_capacity: int | None = None, max_neighbors: int | None = None,
-             min_cell_capacity: int = 1, min_neighbors: int = 1) -> NeighborList:
+             cell_capacity: int | None = None, max_neighbors: int | None = None, max_pairs: int | None = None,
+             min_cell_capacity: int = 1, min_neighbors: int = 1, min_pairs: int = 1) -> NeighborList:
     """A neighbor list for ``pos`` (host side, not jittable: it picks the static capacities).
 
     pos (N, 3), active (N,), diameter (N,) for one system, or with a leading member axis (M, N, ...) for an
@@ -378,8 +408,10 @@ def allocate(pos, active, diameter, params: Params, skin: float = 0.3, capacity_
     has a leading member axis on every leaf, ready for ``jax.vmap(update)``).
     cutoff = max active diameter + ``skin`` [d].  Capacities are the largest ones found at ``pos`` times
     ``capacity_multiplier`` (rounded up, at least one more than found, at least ``min_*``), unless given
-    explicitly (``cell_capacity``, ``max_neighbors``: e.g. tiny ones to test the overflow flag, or those of
-    a checkpoint).
+    explicitly (``cell_capacity``, ``max_neighbors``, ``max_pairs``: e.g. tiny ones to test the overflow
+    flag, or those of a checkpoint).  The half list's P is the pair count found times the multiplier (plus N / 16
+    at least, so that a resumed run with the stored cell and row capacities rarely redoes its first chunk);
+    its size does not change the results (pairs are in row order, padding adds nothing).
     """
     pos = jnp.asarray(pos)
     batched = pos.ndim == 3
@@ -400,10 +432,15 @@ def allocate(pos, active, diameter, params: Params, skin: float = 0.3, capacity_
     if cell_capacity is None:
         occupancy = _max_occupancy(pos, active, params, grid, batched)
         cell_capacity = max(grow(int(np.max(occupancy))), min_cell_capacity)
-    if max_neighbors is None:
-        counts = _max_count(pos, active, params, cutoff_arr, grid, int(cell_capacity), batched)
-        max_neighbors = min(max(grow(int(np.max(counts))), min_neighbors), stencil_size * cell_capacity)
-    return _fresh(pos, active, params, cutoff_arr, skin_arr, grid, int(cell_capacity), int(max_neighbors), batched)
+    if max_neighbors is None or max_pairs is None:
+        counts, pairs = _max_count(pos, active, params, cutoff_arr, grid, int(cell_capacity), batched)
+        if max_neighbors is None:
+            max_neighbors = min(max(grow(int(np.max(counts))), min_neighbors), stencil_size * cell_capacity)
+        if max_pairs is None:
+            n = pos.shape[-2]
+            max_pairs = min(max(grow(int(np.max(pairs))) + n // 16, min_pairs), (n * int(max_neighbors)) // 2 + 1)
+    return _fresh(pos, active, params, cutoff_arr, skin_arr, grid, int(cell_capacity), int(max_neighbors),
+                  int(max_pairs), batched)
 
 
 def reallocate(nbrs: NeighborList, pos, active, diameter, params: Params, capacity_multiplier: float = 1.25,
@@ -424,7 +461,8 @@ def reallocate(nbrs: NeighborList, pos, active, diameter, params: Params, capaci
         if moved > REBUILD_FRACTION * skin * (1 - 1e-3):
             skin = moved / REBUILD_FRACTION * capacity_multiplier
     return allocate(pos, active, diameter, params, skin=skin, capacity_multiplier=capacity_multiplier,
-                    min_cell_capacity=grow(nbrs.max_occupancy), min_neighbors=grow(nbrs.max_count))
+                    min_cell_capacity=grow(nbrs.max_occupancy), min_neighbors=grow(nbrs.max_count),
+                    min_pairs=grow(nbrs.max_pair_count))
 
 
 def capacity_of(nbrs: NeighborList | None):
@@ -436,40 +474,38 @@ def capacity_of(nbrs: NeighborList | None):
 
 # --- the pair loop over the list -------------------------------------------------------------------------
 
-def neighbor_pairs(pos, vel, active, diameter, mass, params: Params, idx, frames=None, reverse=None):
+def neighbor_pairs(pos, vel, active, diameter, mass, params: Params, idx, frames=None):
     """The pair loop over a neighbor list: the same outputs as :func:`sphere_md.forces.all_pairs`.
 
-    ``idx`` is a :class:`NeighborList` (its ``idx`` and ``reverse`` are used) or an (N, K) index array with
-    fill value N (then ``reverse`` may be given; if not it is recomputed, an O(N K^2) comparison).  Each row
-    i gathers its K partners and calls :func:`sphere_md.forces.contact_pair_terms` on (N, K) rows; padding
-    slots and inactive disks are masked.  Because the list is symmetric, each pair is evaluated from both
-    ends, exactly as in the all-pairs loop.
+    ``idx`` is a :class:`NeighborList` (its half list ``pair_i``, ``pair_j`` is used) or a dense symmetric
+    (N, K) index array with fill value N (its half list is then made here, with N K slots).  Each unordered pair
+    is evaluated once by :func:`sphere_md.forces.contact_pair_forces`; the two disks' forces are summed
+    per disk with segment sums, and the pair's dissipative power comes out whole (no partner lookup).
+    Padding slots and inactive disks are masked.
 
     Returns (force (N, 3) [m g], dissipated power (-sum of the dissipative forces' power), elastic energy
-    [m g d], n_contacts, per-disk max overlap ratio (N,), max_pair_power).  max_pair_power is exact: the
-    pair's total dissipative power is its row's power plus the partner's row's power, found through
-    ``reverse`` (the slot of i in row j), as all_pairs does with power + power.T.
+    [m g d], n_contacts, (max overlap ratio, its disk), max_pair_power).
     """
     if isinstance(idx, NeighborList):
-        reverse = idx.reverse
-        idx = idx.idx
+        pair_i, pair_j = idx.pair_i, idx.pair_j
+    else:
+        pair_i, pair_j, _ = half_list(idx)
     n = pos.shape[0]
-    rows = jnp.arange(n, dtype=idx.dtype)[:, None]
-    valid = idx < n
-    j = jnp.where(valid, idx, rows)              # padding -> self (s = 0, masked): finite everywhere
-    pair_mask = valid & active[:, None] & active[j]
+    valid = pair_i < n
+    # padding -> the self pair (N-1, N-1): s = 0, masked, finite; and pair_i stays sorted
+    i = jnp.where(valid, pair_i, n - 1)
+    j = jnp.where(valid, pair_j, n - 1)
+    pair_mask = valid & active[i] & active[j]
     fi = fj = None
     if frames is not None:
-        fi = (frames[0][:, None, :], frames[1][:, None, :])
+        fi = (frames[0][i], frames[1][i])
         fj = (frames[0][j], frames[1][j])
-    terms = contact_pair_terms(pos[:, None, :], pos[j], vel[:, None, :], vel[j], diameter[:, None], diameter[j],
-                               mass[:, None], mass[j], pair_mask, params, fi, fj)
-    # Materialise the (N, K) pair terms once: otherwise XLA fuses the whole pair chain (gathers, geometry, law)
-    # into each of the reductions below (force sum, power sum, contact count, overlap max) and recomputes it
-    # for every one that a caller keeps (the run loop's guards keep four: measured 2x the step).
-    force, power, energy, touching, ratio = jax.lax.optimization_barrier(terms)
-    if reverse is None:
-        reverse = _reverse_slots(idx)
-    pair_power = jnp.where(pair_mask, power + power[j, reverse], 0.0)
-    return (jnp.sum(force, axis=1), -jnp.sum(power), 0.5 * jnp.sum(energy), jnp.sum(touching) // 2,
-            jnp.max(ratio, axis=1, initial=0.0), jnp.max(pair_power, initial=0.0))
+    terms = contact_pair_forces(pos[i], pos[j], vel[i], vel[j], diameter[i], diameter[j], mass[i], mass[j],
+                                pair_mask, params, fi, fj)
+    # Materialise the pair terms once: otherwise XLA fuses the whole pair chain (gathers, geometry, law) into
+    # each of the reductions below and recomputes it for every one that a caller keeps.
+    force_i, force_j, power, energy, touching, ratio = jax.lax.optimization_barrier(terms)
+    force = (jax.ops.segment_sum(force_i, i, n, indices_are_sorted=True)
+             + jax.ops.segment_sum(force_j, j, n))
+    return (force, -jnp.sum(power), jnp.sum(energy), jnp.sum(touching), _deepest(ratio, n, i),
+            jnp.max(jnp.where(pair_mask, power, 0.0), initial=0.0))

@@ -90,7 +90,8 @@ class SimCarry:
 
 
 # SimCarry fields:
-#   neighbor_capacity  (2,) int32: (cell_capacity, max_neighbors) of the neighbor list, (0, 0) for all pairs;
+#   neighbor_capacity  (3,) int32: (cell_capacity, max_neighbors, max_pairs) of the neighbor list, zeros for
+#                      all pairs;
 #                      kept in checkpoints so that a resumed run rebuilds a list of the same shapes
 #   neighbor_skin      the list's skin [d] (0 for all pairs)
 #   neighbors          the NeighborList (None for all pairs); not part of a checkpoint (SimulationResult.carry
@@ -99,8 +100,8 @@ class SimCarry:
 
 def _neighbor_fields(neighbors, dtype):
     if neighbors is None:
-        return jnp.zeros((2,), jnp.int32), jnp.zeros((), dtype)
-    return (jnp.array([neighbors.cell_capacity, neighbors.max_neighbors], jnp.int32),
+        return jnp.zeros((3,), jnp.int32), jnp.zeros((), dtype)
+    return (jnp.array([neighbors.cell_capacity, neighbors.max_neighbors, neighbors.max_pairs], jnp.int32),
             jnp.asarray(neighbors.skin, dtype))
 
 
@@ -157,8 +158,8 @@ def _guard(carry: SimCarry, new: SimCarry, info, integrator_state_leaves):
                                 for x in integrator_state_leaves]), axis=0)
     deep = inter.max_overlap_ratio > 0.5
     outside = inter.min_wall_gap < 0.0
-    code = jnp.where(~jnp.all(finite), 1, jnp.where(jnp.any(deep), 2, jnp.where(jnp.any(outside), 3, 0)))
-    disk = jnp.where(code == 1, jnp.argmin(finite), jnp.where(code == 2, jnp.argmax(deep), jnp.argmax(outside)))
+    code = jnp.where(~jnp.all(finite), 1, jnp.where(deep, 2, jnp.where(jnp.any(outside), 3, 0)))
+    disk = jnp.where(code == 1, jnp.argmin(finite), jnp.where(code == 2, inter.max_overlap_disk, jnp.argmax(outside)))
     return code.astype(jnp.int32), disk.astype(jnp.int32)
 
 
@@ -281,7 +282,7 @@ def _with_list(carry: SimCarry, nbrs, batched: bool) -> SimCarry:
         skin = jnp.asarray(nbrs.skin, dtype)
     if batched:
         members = carry.neighbor_capacity.shape[0]
-        capacity = jnp.broadcast_to(capacity, (members, 2))
+        capacity = jnp.broadcast_to(capacity, (members, 3))
         skin = jnp.broadcast_to(skin, (members,))
     return dataclasses.replace(carry, neighbors=nbrs, neighbor_capacity=capacity, neighbor_skin=skin)
 
@@ -297,10 +298,11 @@ def attach_neighbors(carry: SimCarry, params: Params, integrator: str, mode: str
     if mode == "all":
         return _with_list(carry, None, batched)
     pos, active, diameter = _positions_jit(carry.integrator, params, integrator, batched)
-    stored = np.asarray(carry.neighbor_capacity).reshape(-1, 2).max(axis=0)
+    stored = np.asarray(carry.neighbor_capacity).reshape(-1, 3).max(axis=0)
     if stored[1] > 0:
         nbrs = nl.allocate(pos, active, diameter, params, skin=float(np.max(np.asarray(carry.neighbor_skin))),
-                           cell_capacity=int(stored[0]), max_neighbors=int(stored[1]))
+                           cell_capacity=int(stored[0]), max_neighbors=int(stored[1]),
+                           max_pairs=int(stored[2]) if stored[2] > 0 else None)
     else:
         nbrs = nl.allocate(pos, active, diameter, params, skin=skin)
     return _with_list(carry, nbrs, batched)

@@ -72,7 +72,7 @@ def list_pairs(nbrs):
 
 def check_list(nbrs, pos, active, params: Params):
     """The list holds exactly the pairs closer than its cutoff (up to round-off at the cutoff), is symmetric,
-    has no duplicates, and ``reverse`` points back."""
+    has no duplicates, and its half list holds each of its pairs exactly once (i < j, rows in order)."""
     cutoff = float(nbrs.cutoff)
     expected, s = brute_force_pairs(pos, active, params, cutoff)
     got = list_pairs(nbrs)
@@ -80,14 +80,18 @@ def check_list(nbrs, pos, active, params: Params):
     assert expected <= got, f"missing pairs: {sorted(expected - got)[:5]}"
     extra = got - expected
     assert all(abs(s[i, j] - cutoff) < 1e-9 for i, j in extra), f"pairs beyond the cutoff: {sorted(extra)[:5]}"
-    idx, rev = np.asarray(nbrs.idx), np.asarray(nbrs.reverse)
+    idx = np.asarray(nbrs.idx)
     n = idx.shape[0]
     for i in range(n):
         row = idx[i][idx[i] < n]
         assert len(set(row.tolist())) == len(row), f"duplicate neighbours in row {i}"
-        for k, j in enumerate(idx[i]):
-            if j < n:
-                assert idx[j, rev[i, k]] == i
+        assert all(i in idx[j] for j in row), f"row {i} is not symmetric"
+    pair_i, pair_j = np.asarray(nbrs.pair_i), np.asarray(nbrs.pair_j)
+    used = pair_i < n
+    half = list(zip(pair_i[used].tolist(), pair_j[used].tolist(), strict=True))
+    assert half == sorted(half) and len(set(half)) == len(half)
+    assert set(half) == {(i, j) for i, j in got if i < j}
+    assert np.all(pair_j[~used] == n) and len(half) <= int(nbrs.max_pair_count) and len(half) <= nbrs.max_pairs
     return expected
 
 
@@ -109,7 +113,7 @@ def test_pair_loop_and_forces_equal_all_pairs_on_a_dense_packing(dense):
     expected = all_pairs(*args)
     assert int(expected[3]) > state.n // 2                       # a dense packing: many contacts
     assert_same_outputs(expected, neighbor_pairs(*args, nbrs))
-    assert_same_outputs(expected, neighbor_pairs(*args, nbrs.idx))    # reverse recomputed
+    assert_same_outputs(expected, neighbor_pairs(*args, nbrs.idx))    # half list made from the rows
     # The whole force evaluation (walls, gravity, potential energy, dissipated power) of the package, switched.
     full = interactions(pos, vel, state.active, state.diameter, state.mass, params, 0.3)
     mine = interactions(pos, vel, state.active, state.diameter, state.mass, params, 0.3, neighbors=nbrs)
@@ -131,7 +135,7 @@ def test_inactive_disks_are_nobodys_neighbour(dense):
 
 
 def test_max_pair_power_is_exact_for_a_law_that_is_not_dissipative():
-    """max_pair_power (a pair's power summed from both rows, through ``reverse``) matches all pairs where it
+    """max_pair_power (a pair's power from both of its ends, one half-list slot) matches all pairs where it
     is positive (a negative dashpot gamma_n, a law that pumps energy in), and the frame-difference ablation's
     pair loop (frames passed to both rows) matches too."""
     for params in (Params(radius=3.0, gamma_n=-5.0), Params(radius=3.0, ablation="frame-difference")):
@@ -203,12 +207,13 @@ def test_overflow_is_flagged_and_reallocation_recovers_the_all_pairs_result(dens
         pytest.skip("one geometry is enough here")
     args = (pos, vel, state.active, state.diameter, state.mass, params)
     expected = all_pairs(*args)
-    for capacities in (dict(cell_capacity=1), dict(max_neighbors=2)):
+    for capacities in (dict(cell_capacity=1), dict(max_neighbors=2), dict(max_pairs=10)):
         small = neighbors.allocate(pos, state.active, state.diameter, params, **capacities)
         assert bool(small.overflow)
         big = neighbors.reallocate(small, pos, state.active, state.diameter, params)
         assert not bool(big.overflow)
-        assert big.cell_capacity > small.cell_capacity or big.max_neighbors > small.max_neighbors
+        assert (big.cell_capacity > small.cell_capacity or big.max_neighbors > small.max_neighbors
+                or big.max_pairs > small.max_pairs)
         assert_same_outputs(expected, neighbor_pairs(*args, big))
     # An overflow met later, at a rebuild inside a compiled update, is flagged and stays flagged.
     nbrs = neighbors.allocate(pos, state.active, state.diameter, params, capacity_multiplier=1.0)
@@ -285,7 +290,7 @@ def test_vmap_over_two_members_with_different_radii():
     pairs = jax.jit(jax.vmap(neighbors.neighbor_pairs))(pos, vel, state.active, state.diameter, state.mass, params, nbrs)
     for m, p in enumerate(members):
         expected = all_pairs(pos[m], vel[m], state.active[m], state.diameter[m], state.mass[m], p)
-        assert_same_outputs(expected, [x[m] for x in pairs])
+        assert_same_outputs(expected, jax.tree_util.tree_map(lambda x, m=m: x[m], pairs))
         single = jax.tree_util.tree_map(lambda x, m=m: x[m], nbrs)
         check_list(single, pos[m], state.active[m], p)
     # update under vmap, the members agreeing through axis_name: a real cond, and member 0's move rebuilds both
@@ -343,10 +348,10 @@ def test_trajectory_with_the_list_matches_all_pairs_and_resumes_bitwise(moving):
 
 
 def test_forced_overflow_is_redone_and_equals_the_all_pairs_run(moving):
-    """A list far too small (1 slot per cell, 2 neighbours) overflows: the chunk is redone, nothing is lost."""
+    """A list far too small (1 slot per cell, 2 neighbours, 8 pairs) overflows: the chunk is redone, nothing is lost."""
     params, state, a = moving
     carry = initial_carry(state, params, "verlet")
-    carry = dataclasses.replace(carry, neighbor_capacity=jnp.array([1, 2], jnp.int32), neighbor_skin=jnp.asarray(0.1))
+    carry = dataclasses.replace(carry, neighbor_capacity=jnp.array([1, 2, 8], jnp.int32), neighbor_skin=jnp.asarray(0.1))
     previous = {k: v[:1] for k, v in a.series.items()}
     b = simulate(params, state, pairs="neighbor", carry=carry, previous=previous, **RUN)
     assert b.neighbor_stats["redone_chunks"] >= 1
