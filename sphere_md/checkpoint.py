@@ -66,7 +66,9 @@ def to_variables(tree, group: str) -> tuple[dict, dict]:
     host = jax.device_get(tree)
     variables = {}
     for name, leaf in leaf_names(host, group):
-        value = np.asarray(leaf)
+        # A Python scalar leaf (a Params value given as a float) is stored as the run computed with it: a
+        # float32 run's weakly typed float is float32, not numpy's default float64 (which a float32 resume refuses).
+        value = np.asarray(jax.numpy.asarray(leaf)) if isinstance(leaf, (bool, int, float)) else np.asarray(leaf)
         dtype = value.dtype
         stored = value.astype(np.int8) if dtype == np.bool_ else value
         dims = tuple(f"{name}_{k}" for k in range(value.ndim))

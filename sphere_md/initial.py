@@ -2,16 +2,24 @@
 
 Placement (numpy, host side: it runs once per run, not in the hot loop):
   1. centres drawn uniformly by area in the part of the band a centre may occupy (z = cos(theta) uniform
-     and phi uniform on the sphere; x, y uniform on the strip), |theta - pi/2| <= L - d / (2 R);
-  2. overlaps removed by minimising the soft-core energy sum (d' - s_ij)^2 / 2 over the pairs closer than
-     d' = d (1 + 1e-3) (s_ij the geodesic distance) with FIRE (Bitzek et al., PRL 97, 170201 (2006)), the
-     centres kept inside the band (clipped to it, outward velocity removed), until every geodesic distance
-     is at least the contact distance d.  Candidate pairs come from a k-d tree on 3D chord positions
-     (chord <= arc, so no overlapping pair is missed), kept as a Verlet list with a skin of 0.3 d.
+     and phi uniform on the sphere; x, y uniform on the strip), |theta - pi/2| <= L - d_i / (2 R) for disk i;
+  2. overlaps removed by minimising the soft-core energy sum (d'_ij - s_ij)^2 / 2 over the pairs closer than
+     d'_ij = d_ij (1 + 1e-3), d_ij = (d_i + d_j) / 2 the contact distance (s_ij the geodesic distance), with
+     FIRE (Bitzek et al., PRL 97, 170201 (2006)), each centre kept inside its own part of the band (clipped to
+     it, outward velocity removed), until every geodesic distance is at least its contact distance d_ij.
+     Candidate pairs come from a k-d tree on 3D chord positions (chord <= arc, so no overlapping pair is
+     missed) with the largest diameter as the cutoff, kept as a Verlet list with a skin of 0.3 max(d_i).
 This is a uniform random draw followed by a soft-core relaxation (the large-scale uniformity of the draw is
 kept); it reaches area fractions up to MAX_AREA_FRACTION (0.82) in seconds for N = 10^4 (6 s of CPU time at
 0.8 on the sphere, 3 s on the strip, measured in docs/results/core.md; the earlier pairwise-separation sweeps
-needed about 2 minutes there).  The area fraction is N pi d^2 / 4 over the band's area.
+needed about 2 minutes there).  The area fraction is sum_i pi d_i^2 / 4 over the band's area.
+
+Polydispersity: ``diameter`` may be one number (all disks alike, the paper's model) or one diameter per disk
+[d]; :func:`bidisperse_diameters` draws a two-size mixture.  The mass defaults to m_i = d_i^2 [m] (the same
+areal density as the paper's disk, m = 1 at d = 1).  Equal diameters take exactly the monodisperse path.
+A 1.0:1.4 mixture in equal numbers at 0.8 takes 1.0 s (sphere) and 0.4 s (strip) of CPU time for N = 10^3,
+8 s and 4 s for N = 10^4; it reaches 0.81 reliably, while at 0.815 a 400-disk strip jams for 3 of 8 seeds
+(PlacementError).
 
 Velocities: every disk gets speed ``speed`` in a uniformly random tangent direction.  With
 ``zero_momentum`` the rigid rotation about z (strip: the mean drift along the band) is removed and all
@@ -31,6 +39,8 @@ from sphere_md.params import Params
 from sphere_md.state import State, make_state
 
 MAX_AREA_FRACTION = 0.82
+# What a forced run (--force) may ask of the placement: beyond it the packing cannot be placed at all.
+FORCED_AREA_FRACTION = 0.9
 _MAX_ITERATIONS = 20000
 _SKIN = 0.3  # Verlet-list skin of the relaxation [d]
 
@@ -39,19 +49,63 @@ class PlacementError(ValueError):
     """The disks cannot be placed (too many for the band, or the relaxation did not converge)."""
 
 
-def area_fraction(params: Params, n: int, diameter: float = 1.0) -> float:
-    """N pi d^2 / 4 divided by the band's area (spherical zone, or strip 2 pi R x 2 R L)."""
+def area_fraction(params: Params, n: int, diameter=1.0) -> float:
+    """sum_i pi d_i^2 / 4 divided by the band's area (spherical zone, or strip 2 pi R x 2 R L).
+
+    ``diameter``: one diameter for all ``n`` disks (N pi d^2 / 4), or an array of the ``n`` diameters [d].
+    """
     radius, lat = float(params.radius), float(params.latitude)
     area = 2 * math.pi * radius * 2 * radius * lat if params.flat else 4 * math.pi * radius**2 * math.sin(lat)
-    return n * math.pi * diameter**2 / 4 / area
+    if np.ndim(diameter) == 0:
+        return n * math.pi * float(diameter)**2 / 4 / area
+    d = np.asarray(diameter, np.float64)
+    if d.shape != (n,):
+        raise ValueError(f"diameter has shape {d.shape}; it must be one number or one diameter per disk ({n},)")
+    return float(math.pi * np.sum(d * d) / 4 / area)
+
+
+def bidisperse_diameters(n: int, d1: float, d2: float, fraction_small: float, rng: np.random.Generator) -> np.ndarray:
+    """Diameters [d] of ``n`` disks, a number fraction ``fraction_small`` of them ``d1`` and the rest ``d2``.
+
+    The count of ``d1`` disks is round(fraction_small n) (halves rounded up), exact to that rounding; the order
+    is a random permutation drawn from ``rng``.  ``d1`` and ``d2`` must be positive, ``fraction_small`` in
+    [0, 1] (the name follows the usual choice d1 < d2; the function does not require it).
+    """
+    from sphere_md.validation import check_int, check_range
+
+    n = check_int("n", n, 0)
+    d1 = check_range("d1", d1, 0.0, None, low_open=True)
+    d2 = check_range("d2", d2, 0.0, None, low_open=True)
+    fraction_small = check_range("fraction_small", fraction_small, 0.0, 1.0)
+    n1 = min(n, int(math.floor(fraction_small * n + 0.5)))
+    diameters = np.full(n, d2, np.float64)
+    diameters[:n1] = d1
+    return rng.permutation(diameters)
+
+
+def _diameters(n: int, diameter):
+    """(scalar or None, per-disk array or None): the scalar path when every diameter is the same."""
+    if np.ndim(diameter) == 0:
+        return float(diameter), None
+    d = np.asarray(diameter, np.float64)
+    if d.shape != (n,):
+        raise ValueError(f"diameter has shape {d.shape}; it must be one number or one diameter per disk ({n},)")
+    if not np.all(np.isfinite(d) & (d > 0)):
+        raise ValueError(f"every diameter must be positive and finite, got min {np.min(d, initial=np.inf):g}")
+    if n and np.all(d == d[0]):
+        return float(d[0]), None
+    return None, d
 
 
 class _SphereBand:
-    """Unit normals n (N, 3) of centres in the band |theta - pi/2| <= half; arc lengths in d."""
+    """Unit normals n (N, 3) of centres in the band |theta - pi/2| <= half (scalar or per disk); arcs in d."""
 
     def __init__(self, radius, half):
         self.radius = radius
-        self.z_lo, self.z_hi = math.cos(np.pi / 2 + half), math.cos(np.pi / 2 - half)
+        if np.ndim(half) == 0:
+            self.z_lo, self.z_hi = math.cos(np.pi / 2 + half), math.cos(np.pi / 2 - half)
+        else:  # one bound per disk (polydisperse: margin d_i / 2R)
+            self.z_lo, self.z_hi = np.cos(np.pi / 2 + half), np.cos(np.pi / 2 - half)
 
     def points(self, theta, phi):
         return np.stack([np.sin(theta) * np.cos(phi), np.sin(theta) * np.sin(phi), np.cos(theta)], -1)
@@ -96,7 +150,7 @@ def _meridian(x):
 
 
 class _StripBand:
-    """Points (x, y) of the strip, x periodic with period 2 pi R, |y| <= R half; lengths in d."""
+    """Points (x, y) of the strip, x periodic with period 2 pi R, |y| <= R half (half: scalar or per disk); in d."""
 
     def __init__(self, radius, half):
         self.radius = radius
@@ -126,7 +180,8 @@ class _StripBand:
         x[:, 0] = np.mod(x[:, 0], self.period)
         out = np.abs(x[:, 1]) > self.y_max
         if np.any(out):
-            x[out, 1] = np.clip(x[out, 1], -self.y_max, self.y_max)
+            y_max = self.y_max if np.ndim(self.y_max) == 0 else self.y_max[out]
+            x[out, 1] = np.clip(x[out, 1], -y_max, y_max)
             v[out, 1] = 0.0
         return x, v
 
@@ -137,24 +192,32 @@ class _StripBand:
 
 
 def _relax(band, x, diameter, max_iterations=_MAX_ITERATIONS):
-    """FIRE minimisation of the soft-core overlap energy; returns x with every pair at least ``diameter`` apart.
+    """FIRE minimisation of the soft-core overlap energy; returns x with every pair at least d_ij apart.
 
+    ``diameter``: one number, or the (N,) diameters (pair contact distance d_ij = (d_i + d_j) / 2).
     Returns None if it has not converged after ``max_iterations`` steps.  Unit masses and stiffness; the FIRE
     constants are the paper's (N_min 5, f_inc 1.1, f_dec 0.5, alpha 0.1, f_alpha 0.99), dt_max 0.5.
     """
     n = x.shape[0]
-    target = diameter * (1 + 1e-3)  # push to a hair beyond contact, accept at contact
-    skin = _SKIN * diameter
+    per_disk = np.ndim(diameter) > 0
+    d_max = float(np.max(diameter)) if per_disk else diameter
+    target_max = d_max * (1 + 1e-3)  # push to a hair beyond contact, accept at contact
+    skin = _SKIN * d_max
     v = np.zeros_like(x)
     dt, dt_max, alpha, n_positive = 0.1, 0.5, 0.1, 0
     ref = None
     for _ in range(max_iterations):
         if ref is None or np.max(band.displacement(x, ref)) > 0.5 * skin:
-            pairs = cKDTree(band.chord_points(x)).query_pairs(target + skin, output_type="ndarray")
+            pairs = cKDTree(band.chord_points(x)).query_pairs(target_max + skin, output_type="ndarray")
             i, j = pairs[:, 0], pairs[:, 1]
+            if per_disk:
+                contact = 0.5 * (diameter[i] + diameter[j])
+                target = contact * (1 + 1e-3)
+            else:
+                contact, target = diameter, target_max
             ref = x.copy()
         s, t_ij, t_ji = band.pairs(x, i, j)
-        if not np.any(s < diameter):
+        if not np.any(s < contact):
             return x
         close = s < target
         overlap = (target - s)[close]
@@ -177,19 +240,28 @@ def _relax(band, x, diameter, max_iterations=_MAX_ITERATIONS):
     return None
 
 
-def place_disks(params: Params, n: int, rng: np.random.Generator, diameter: float = 1.0,
+def place_disks(params: Params, n: int, rng: np.random.Generator, diameter=1.0,
                 max_area_fraction: float = MAX_AREA_FRACTION):
-    """(theta, phi) of ``n`` non-overlapping disks in the band; raises PlacementError if impossible."""
+    """(theta, phi) of ``n`` non-overlapping disks in the band; raises PlacementError if impossible.
+
+    ``diameter`` [d]: one number for all disks, or an (n,) array of per-disk diameters.  Every centre ends at
+    least d_i / 2 inside the band and every pair at least (d_i + d_j) / 2 apart (geodesic distance).
+    """
     radius, lat, flat = float(params.radius), float(params.latitude), bool(params.flat)
-    fraction = area_fraction(params, n, diameter)
+    scalar, per_disk = _diameters(n, diameter)
+    sizes = scalar if per_disk is None else per_disk
+    fraction = area_fraction(params, n, sizes)
     if fraction > max_area_fraction:
+        what = f"diameter {scalar:g}" if per_disk is None else \
+            f"diameters {np.min(per_disk):g} to {np.max(per_disk):g}"
         raise PlacementError(
-            f"{n} disks of diameter {diameter:g} fill {fraction:.3f} of the band's area, above the placement "
+            f"{n} disks of {what} fill {fraction:.3f} of the band's area, above the placement "
             f"limit {max_area_fraction}; use at most {int(max_area_fraction / fraction * n)} disks or a wider band")
-    margin = diameter / (2 * radius)
+    margin = sizes / (2 * radius)
     half = lat - margin
-    if half < 0:
-        raise PlacementError(f"the band ({2 * radius * lat:.3g} d wide) is narrower than one disk diameter ({diameter:g})")
+    if np.any(half < 0):
+        d_max = float(np.max(sizes))
+        raise PlacementError(f"the band ({2 * radius * lat:.3g} d wide) is narrower than one disk diameter ({d_max:g})")
     theta_lo, theta_hi = np.pi / 2 - half, np.pi / 2 + half
     if flat:
         theta = np.pi / 2 - rng.uniform(-half, half, n)
@@ -199,7 +271,7 @@ def place_disks(params: Params, n: int, rng: np.random.Generator, diameter: floa
     if n < 2:
         return theta, phi
     band = _StripBand(radius, half) if flat else _SphereBand(radius, half)
-    x = _relax(band, band.points(theta, phi), diameter)
+    x = _relax(band, band.points(theta, phi), sizes)
     if x is None:
         raise PlacementError(f"could not place {n} disks without overlap (area fraction {fraction:.3f}); "
                              "use fewer disks or a wider band")
@@ -223,16 +295,20 @@ def random_velocities(params: Params, theta, rng: np.random.Generator, speed: fl
 
 
 def random_state(params: Params, n: int, *, seed: int = 0, speed: float = 1.0, zero_momentum: bool = False,
-                 diameter: float = 1.0, dtype=None, max_area_fraction: float = MAX_AREA_FRACTION) -> State:
+                 diameter=1.0, mass=None, dtype=None, max_area_fraction: float = MAX_AREA_FRACTION) -> State:
     """A reproducible random State of ``n`` disks for ``params`` (see the module docstring).
 
+    ``diameter`` [d]: one number or an (n,) array (e.g. from :func:`bidisperse_diameters`); ``mass`` [m]: one
+    number or an (n,) array, by default d_i^2 (same areal density as the paper's disk: m = 1 at d = 1).
     ``max_area_fraction`` above the default is for forced runs (``--force``): placement may then fail.
     """
     rng = np.random.default_rng(seed)
     theta, phi = place_disks(params, n, rng, diameter, max_area_fraction)
     v_theta, v_phi = random_velocities(params, theta, rng, speed, zero_momentum)
     dtype = dtype or jnp.zeros(()).dtype
-    return make_state(theta, phi, v_theta, v_phi, diameter=np.full(n, diameter), dtype=dtype)
+    diameters = np.broadcast_to(np.asarray(diameter, np.float64), (n,))
+    masses = diameters**2 if mass is None else np.broadcast_to(np.asarray(mass, np.float64), (n,))
+    return make_state(theta, phi, v_theta, v_phi, diameter=diameters, mass=masses, dtype=dtype)
 
 
 def pad_state(state: State, n_total: int) -> State:

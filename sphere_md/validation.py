@@ -134,10 +134,15 @@ def check_time_step(params: Params, dt: float, force: bool = False):
 
 
 def check_packing(params: Params, n: int, force: bool = False, diameter: float = 1.0):
-    """Accuracy check: the placement's area-fraction limit (forced runs try anyway, with a warning)."""
-    from sphere_md.initial import MAX_AREA_FRACTION, area_fraction
+    """Accuracy check: the placement's area-fraction limit (forced runs try anyway, with a warning, up to
+    FORCED_AREA_FRACTION, beyond which no placement can succeed: an error then, forced or not)."""
+    from sphere_md.initial import FORCED_AREA_FRACTION, MAX_AREA_FRACTION, area_fraction
 
     fraction = area_fraction(params, n, diameter)
+    if force and fraction > FORCED_AREA_FRACTION:
+        raise InputError(f"n = {n} disks fill {fraction:.3f} of the band's area, above {FORCED_AREA_FRACTION}, "
+                         f"where no placement succeeds even with --force: use n <= "
+                         f"{int(FORCED_AREA_FRACTION / fraction * n)} or a wider band")
     if fraction > MAX_AREA_FRACTION:
         message = (f"n = {n} disks fill {fraction:.3f} of the band's area, above the placement limit "
                    f"{MAX_AREA_FRACTION}: use n <= {int(MAX_AREA_FRACTION / fraction * n)} or a wider band")

@@ -173,3 +173,27 @@ def test_checkpoint_round_trip_is_exact_and_a_misfit_is_refused(tmp_path):
     with pytest.raises(FileFormatError, match="structure"):
         ckpt.from_variables(back, dataclasses.replace(params, flat=False), "params")
     assert not ckpt.has_checkpoint(ckpt.strip(back))
+
+
+FLOAT32_CHECKPOINT = r"""
+import jax, numpy as np, xarray as xr
+assert not jax.config.jax_enable_x64
+from sphere_md import checkpoint
+from sphere_md.params import Params
+params = Params(radius=7.5)                      # leaves are Python floats, as the CLI's are
+variables, _ = checkpoint.to_variables(params, "params")
+assert all(v.attrs["checkpoint_dtype"] == "<f4" for v in variables.values()), variables
+back = checkpoint.from_variables(xr.Dataset(variables), params.astype(np.float32), "params")
+assert float(back.radius) == 7.5 and back.radius.dtype == np.float32
+print("ok")
+"""
+
+
+def test_a_float32_checkpoint_stores_python_float_parameters_in_float32():
+    """A float32 run's checkpoint (Params leaves given as Python floats) resumes in float32: the leaves are
+    stored as the float32 the run computed with, not as numpy's default float64 (which the reader refuses)."""
+    env = {k: v for k, v in os.environ.items() if k != "JAX_ENABLE_X64"}
+    env["JAX_PLATFORMS"] = "cpu"
+    out = subprocess.run([sys.executable, "-c", FLOAT32_CHECKPOINT], capture_output=True, text=True, env=env,
+                         timeout=300)
+    assert out.returncode == 0 and out.stdout.strip().endswith("ok"), out.stderr[-2000:]

@@ -31,7 +31,8 @@ def _int(text):
         raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
 
 
-def add_model_options(parser: argparse.ArgumentParser, geometry: bool = True, n: bool = True):
+def add_model_options(parser: argparse.ArgumentParser, geometry: bool = True, n: bool = True,
+                      bidisperse: bool = False):
     g = parser.add_argument_group("model options (defaults = the paper, physics.md)")
     if geometry:
         g.add_argument("--radius", type=_float, default=None, help="sphere radius R in d (default 10)")
@@ -61,6 +62,13 @@ def add_model_options(parser: argparse.ArgumentParser, geometry: bool = True, n:
                    help="the bottom parallel vibrates in latitude with this amplitude in d (0 = off)")
     g.add_argument("--drive-frequency", type=_float, default=MODEL_DEFAULTS["drive_frequency"],
                    help="frequency of the vibration in sqrt(g/d)")
+    if bidisperse:
+        g.add_argument("--bidisperse", default=None, metavar="D1:D2:FRAC",
+                       help="a two-size mixture instead of equal disks: diameters D1 and D2 in d (> 0) and the number "
+                            "fraction FRAC in [0, 1] of D1 disks (round(FRAC N) of them, randomly placed), e.g. "
+                            "1.0:1.4:0.5; each disk's mass is its diameter squared (m = 1 at d = 1); the diameters "
+                            "are drawn from the seed (a stream of their own) and stored in diameter(particle); the "
+                            "dt check uses the lightest disks' contact time (default: all disks d = 1, m = 1)")
 
 
 def add_run_options(parser: argparse.ArgumentParser):
@@ -81,6 +89,83 @@ def add_run_options(parser: argparse.ArgumentParser):
     g.add_argument("--progress", dest="progress", action="store_true", default=None,
                    help="show a progress bar (default: when stderr is a terminal)")
     g.add_argument("--no-progress", dest="progress", action="store_false")
+
+
+def parse_bidisperse(text) -> tuple[float, float, float]:
+    """(d1, d2, fraction of d1 disks) from ``--bidisperse D1:D2:FRAC``; InputError naming the bad part."""
+    example = "give D1:D2:FRAC such as 1.0:1.4:0.5 (diameters in d, number fraction of D1 disks)"
+    parts = str(text).split(":")
+    if len(parts) != 3:
+        raise InputError(f"--bidisperse {text!r} must have three parts D1:D2:FRAC; {example}")
+    values = []
+    for name, part in zip(("D1", "D2", "FRAC"), parts, strict=True):
+        try:
+            values.append(float(part))
+        except ValueError:
+            raise InputError(f"--bidisperse {text!r}: {name} = {part.strip()!r} is not a number; {example}") from None
+    checked = []
+    for (name, low, high, low_open), value in zip((("the diameter D1", 0.0, None, True),
+                                                   ("the diameter D2", 0.0, None, True),
+                                                   ("the number fraction FRAC of D1 disks", 0.0, 1.0, False)),
+                                                  values, strict=True):
+        label = f"--bidisperse {text!r}: {name}"
+        if not math.isfinite(value):  # check_range would say only "must be finite"
+            interval = "(0, inf)" if high is None else "[0, 1]"
+            raise InputError(f"{label} must be a finite number in {interval}, got {value}")
+        checked.append(check_range(label, value, low, high, low_open=low_open))
+    return tuple(checked)
+
+
+def format_bidisperse(values) -> str:
+    """The file attribute of ``--bidisperse``: "D1:D2:FRAC" (numbers as %.12g), or "none" without it."""
+    return "none" if values is None else ":".join(f"{float(v):.12g}" for v in values)
+
+
+def bidisperse_diameters_for(values, n: int, seed: int):
+    """The (n,) diameters [d] of ``sphere-md run --bidisperse D1:D2:FRAC --seed SEED``.
+
+    Drawn by :func:`sphere_md.initial.bidisperse_diameters` from the stream
+    ``numpy.random.default_rng(numpy.random.SeedSequence(seed).spawn(1)[0])``, a child of the seed independent
+    of the placement's stream (``default_rng(seed)``), so sizes are not correlated with positions.
+    """
+    import numpy as np
+
+    from sphere_md.initial import bidisperse_diameters
+
+    rng = np.random.default_rng(np.random.SeedSequence(seed).spawn(1)[0])
+    return bidisperse_diameters(n, *values, rng)
+
+
+def check_time_step_for_masses(params: Params, dt: float, mass, force: bool = False) -> float:
+    """dt <= t_c / 10 with per-disk masses (the polydisperse case of validation.check_time_step).
+
+    The contact time shortens as the mass falls: a pair (m_i, m_j) has the reduced mass m_e / 2 with
+    m_e = 2 m_i m_j / (m_i + m_j) and a dashpot m_e gamma_n, so omega0^2 = 2 K_n / m_e, beta = gamma_n, and
+    t_c = pair_contact_time(params, m_e); a disk of mass m on a wall has omega0^2 = K_n / m and beta = gamma_w / 2.
+    The shortest are the pair of the two lightest disks (the smallest pair effective mass) and the lightest
+    disk on a wall; t_c is the smaller of the two.  With every m = 1 this is validation.check_time_step.
+    Returns t_c; InputError (or, forced, a warning) above the limit.
+    """
+    import warnings
+
+    import numpy as np
+
+    from sphere_md.params import _damped_oscillator_time, pair_contact_time, wall_damping
+
+    m = np.sort(np.asarray(mass, np.float64).reshape(-1))
+    m_pair = float(2 * m[0] * m[1] / (m[0] + m[1])) if m.size > 1 else float(m[0])
+    t_pair = float(pair_contact_time(params, m_pair))
+    t_wall = float(_damped_oscillator_time(params.k_n / float(m[0]), wall_damping(params) / 2.0))
+    t_c = min(t_pair, t_wall)
+    if dt > t_c / 10:
+        message = (f"dt = {dt:g} is above t_c / 10 = {t_c / 10:.3g} for the contact time t_c = {t_c:.3g} of the "
+                   f"lightest disks (smallest pair effective mass m_e = {m_pair:.3g}, smallest mass {m[0]:.3g}; "
+                   f"k_n = {float(params.k_n):g}, gamma_n = {float(params.gamma_n):g}); use dt <= {t_c / 50:.2g} "
+                   "(t_c / 50), or --force")
+        if not force:
+            raise InputError(message)
+        warnings.warn(message + " (forced)", stacklevel=2)
+    return t_c
 
 
 def resolve_latitude(args, radius: float) -> float:

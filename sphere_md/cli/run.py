@@ -21,7 +21,11 @@ from sphere_md.cli.options import (
     _int,
     add_model_options,
     add_run_options,
+    bidisperse_diameters_for,
+    check_time_step_for_masses,
+    format_bidisperse,
     params_from_args,
+    parse_bidisperse,
     resolve_latitude,
     run_attrs,
 )
@@ -41,7 +45,7 @@ def add_parser(sub):
                    help="start from the final state of a file this tool wrote (disks and geometry from the file)")
     p.add_argument("--trajectory", action="store_true", help="also store positions at every record")
     add_checkpoint_options(p)
-    add_model_options(p)
+    add_model_options(p, bidisperse=True)
     add_run_options(p)
     p.set_defaults(func=run_command, parser=p)
     return p
@@ -181,24 +185,29 @@ def check_version(attrs, where: str):
 RUN_RESUME_OPTIONS = ("radius", "n", "latitude", "band_width", "k_n", "gamma_n", "gamma_s", "mu", "wall_restitution",
                       "gravity", "drive_amplitude", "drive_frequency", "flat", "integrator", "clamp_normal",
                       "contact_law", "ablation", "zero_momentum", "steps", "dt", "record_every", "seed", "speed",
-                      "x64", "trajectory", "checkpoint_every", "pairs")
+                      "x64", "trajectory", "checkpoint_every", "pairs", "bidisperse")
 _NOT_CARRIED = ("status", "wall_time_s", "sphere_md_version", "jax_version", "jaxlib_version", "jax_md_version")
 
 
 def _new_run(args):
     """(params, state, attrs, run settings) of a fresh run from the options."""
     import jax.numpy as jnp
+    import numpy as np
 
-    from sphere_md.initial import MAX_AREA_FRACTION, random_state
+    from sphere_md.initial import FORCED_AREA_FRACTION, MAX_AREA_FRACTION, random_state
     from sphere_md.integrators import available
     from sphere_md.simulation import resolve_pairs
-    from sphere_md.validation import validate_all, validate_params
+    from sphere_md.validation import check_packing, validate_all, validate_params, validate_run_options
 
     if args.out is None:
         raise InputError("--out is required (the output file, e.g. --out run.nc), unless --resume is given")
     check_output_path(args.out)
     if args.integrator not in available():
         raise InputError(f"--integrator must be one of {', '.join(available())}, got {args.integrator!r}")
+    bidisperse = None if args.bidisperse is None else parse_bidisperse(args.bidisperse)
+    if bidisperse is not None and args.init:
+        raise InputError("--bidisperse cannot be combined with --init: the disks, their diameters included, come "
+                         "from the --init file; drop --bidisperse")
     dtype = jnp.float64 if args.x64 else jnp.float32
     if args.init:
         state, radius, latitude = geometry_from_init(args)
@@ -212,14 +221,28 @@ def _new_run(args):
         n = MODEL_DEFAULTS["n"] if args.n is None else args.n
         state = None
     params = validate_params(params_from_args(args, radius, latitude))
-    steps, dt, record_every = validate_all(params, n=n, steps=args.steps, dt=args.dt,
-                                           record_every=args.record_every, speed=args.speed, force=args.force)
+    diameters = masses = None
+    if bidisperse is not None:
+        check_int("--n", n, 1)
+        diameters = bidisperse_diameters_for(bidisperse, n, args.seed)
+        masses = diameters**2
+    elif state is not None and not (np.all(np.asarray(state.diameter) == 1) and np.all(np.asarray(state.mass) == 1)):
+        diameters, masses = np.asarray(state.diameter, np.float64), np.asarray(state.mass, np.float64)
+    if diameters is None:
+        steps, dt, record_every = validate_all(params, n=n, steps=args.steps, dt=args.dt,
+                                               record_every=args.record_every, speed=args.speed, force=args.force)
+    else:  # validate_all with the actual masses (contact time) and diameters (area fraction)
+        steps, dt, record_every = validate_run_options(args.steps, args.dt, args.record_every, n, args.speed)
+        check_time_step_for_masses(params, dt, masses, args.force)
+        check_packing(params, n, args.force, diameter=diameters)
     every = default_checkpoint_every(steps, record_every) if args.checkpoint_every is None else \
         check_int("--checkpoint-every", args.checkpoint_every, 1)
     if state is None:
         state = random_state(params, n, seed=args.seed, speed=args.speed, zero_momentum=args.zero_momentum,
-                             dtype=dtype, max_area_fraction=0.9 if args.force else MAX_AREA_FRACTION)
+                             diameter=1.0 if diameters is None else diameters, dtype=dtype,
+                             max_area_fraction=FORCED_AREA_FRACTION if args.force else MAX_AREA_FRACTION)
     attrs = run_attrs(args)
+    attrs["bidisperse"] = format_bidisperse(bidisperse)
     attrs["pairs"] = resolve_pairs(args.pairs, n)  # the choice made, so that a resumed run makes the same
     attrs.update(kind="run", n=n, latitude=latitude, init=args.init or "none", trajectory=int(args.trajectory),
                  band_width=2 * radius * math.radians(latitude), checkpoint_every=every)
@@ -250,7 +273,10 @@ def _resumed_run(args):
                            "flat", "clamp_normal", "contact_law", "ablation") if k not in a]
     if missing:
         raise FileFormatError(f"{where} lacks the attributes {', '.join(missing)}; it cannot be resumed")
-    check_resume_options(args, {k: a.get(k) for k in RUN_RESUME_OPTIONS}, where)
+    if args.bidisperse is not None:  # compare as the file stores it
+        args.bidisperse = format_bidisperse(parse_bidisperse(args.bidisperse))
+    check_resume_options(args, {k: a.get(k, "none" if k == "bidisperse" else None) for k in RUN_RESUME_OPTIONS},
+                         where)
     out = args.out or args.resume
     check_output_path(out)
     enable_x64_for(a)

@@ -62,7 +62,7 @@ def prepare(args):
     """(params, states, sensitivity keyword options, file attributes) from the parsed options; InputError if bad."""
     import jax.numpy as jnp
 
-    from sphere_md.initial import MAX_AREA_FRACTION
+    from sphere_md.initial import FORCED_AREA_FRACTION, MAX_AREA_FRACTION
     from sphere_md.integrators import available
     from sphere_md.sensitivity import check_wrt, ensemble_states
     from sphere_md.validation import validate_all, validate_params
@@ -96,7 +96,7 @@ def prepare(args):
             raise InputError(f"--window {window:g} must be a multiple of --record-every * --dt = {per_record:g}")
     dtype = jnp.float64 if args.x64 else jnp.float32
     states = ensemble_states(params, n, replicas, seed=args.seed, speed=args.speed, zero_momentum=args.zero_momentum,
-                             dtype=dtype, max_area_fraction=0.9 if args.force else MAX_AREA_FRACTION)
+                             dtype=dtype, max_area_fraction=FORCED_AREA_FRACTION if args.force else MAX_AREA_FRACTION)
     options = dict(wrt=wrt, steps=steps, dt=dt, record_every=record_every, average_from=average_from,
                    integrator=args.integrator, mode=args.mode, window=window)
     attrs = run_attrs(args)
