@@ -47,6 +47,9 @@ class Interactions(NamedTuple):
     min_wall_gap        per disk, distance of the centre inside the band [d] (< 0: outside), (N,)
     max_pair_power      max over pairs of the power of that pair's dissipative forces (> 0 exposes a law that
                         is not purely dissipative, such as the frame-difference ablation)
+    torque              with spin (:mod:`sphere_md.rotation`): torque about each disk's normal (N,) [m g d]
+    spring              with spin: the contacts' tangential springs xi after the step (per half-list slot)
+    spring_removed      with spin: spring energy removed by resets in this evaluation [m g d] (dissipated)
     """
 
     force: jnp.ndarray
@@ -58,6 +61,9 @@ class Interactions(NamedTuple):
     max_overlap_disk: jnp.ndarray
     min_wall_gap: jnp.ndarray
     max_pair_power: jnp.ndarray
+    torque: jnp.ndarray | None = None
+    spring: jnp.ndarray | None = None
+    spring_removed: jnp.ndarray | None = None
 
 
 def contact_pair_terms(pos_i, pos_j, vel_i, vel_j, diam_i, diam_j, mass_i, mass_j, pair_mask, params: Params,
@@ -132,6 +138,40 @@ def contact_pair_forces(pos_i, pos_j, vel_i, vel_j, diam_i, diam_j, mass_i, mass
     return force_i, force_j, pair_power, energy, touching, jnp.where(touching, overlap / d_ij, 0.0)
 
 
+def contact_pair_forces_spin(pos_i, pos_j, vel_i, vel_j, diam_i, diam_j, mass_i, mass_j, pair_mask,
+                             params: Params, spin):
+    """:func:`contact_pair_forces` with disk spin and the Cundall-Strack spring (:mod:`sphere_md.rotation`).
+
+    ``spin`` = (omega_i, omega_j, v_half_i, v_half_j, omega_half_i, omega_half_j, xi_old, dt): the spins at the
+    force evaluation, the half-step velocities and spins (for the spring's increment), the springs before
+    the step.  Returns (force_i, force_j, pair_power, elastic + spring energy, touching, overlap ratio,
+    torque (the same on both disks), xi after the step, spring energy removed by resets).
+    """
+    from sphere_md.rotation import lever_arm, tangential_force
+
+    omega_i, omega_j, v_half_i, v_half_j, omega_half_i, omega_half_j, xi_old, dt = spin
+    s, t_ij, t_ji, b = pair_geometry(pos_i, pos_j, params.radius, params.flat)
+    d_ij = 0.5 * (diam_i + diam_j)
+    m_e = 2.0 * mass_i * mass_j / (mass_i + mass_j)
+    overlap = d_ij - s
+    touching = pair_mask & (overlap > 0)
+    arm = lever_arm(s, params.radius, params.flat)
+    s_dot = -jnp.sum(vel_i * t_ij, -1) - jnp.sum(vel_j * t_ji, -1)
+    v_s = jnp.sum((vel_i - vel_j) * b, -1) + arm * (omega_i + omega_j)
+    v_s_half = jnp.sum((v_half_i - v_half_j) * b, -1) + arm * (omega_half_i + omega_half_j)
+    elastic, energy, normal, _ = _normal_and_shear(overlap, touching, s_dot, v_s, m_e, params)
+    # A spring exists while in contact and for the evaluation at which its contact opens (then reset, its energy
+    # removed); pairs that were not touching have none (xi_old = 0 stays 0).
+    xi_half = jnp.where(touching | (xi_old != 0), xi_old + dt * v_s_half, 0.0)
+    shear, xi, shear_power, spring_energy, removed = tangential_force(v_s, xi_half, normal, m_e, touching, params)
+    shear_force = shear[..., None] * b
+    force_i = -normal[..., None] * t_ij + shear_force
+    force_j = -normal[..., None] * t_ji - shear_force
+    pair_power = (normal - elastic) * s_dot + shear_power
+    return (force_i, force_j, pair_power, energy + spring_energy, touching,
+            jnp.where(touching, overlap / d_ij, 0.0), arm * shear, xi, removed)
+
+
 def _normal_and_shear(overlap, touching, s_dot, v_s, m_e, params: Params):
     """(elastic part K_n delta, elastic energy, F_n, F_s) of touching pairs (0 elsewhere); module docstring."""
     delta = jnp.where(touching, overlap, 0.0)
@@ -189,8 +229,9 @@ def wall_drive(params: Params, t):
     return (params.drive_amplitude / params.radius) * jnp.sin(omega * t), params.drive_amplitude * omega * jnp.cos(omega * t)
 
 
-def wall_terms(pos, vel, active, diameter, mass, params: Params, t):
-    """Soft frictionless parallels: (force (N, 3), dissipated power, injected power, elastic energy, gaps (N,))."""
+def wall_terms(pos, vel, active, diameter, mass, params: Params, t, with_pushes: bool = False):
+    """Soft frictionless parallels: (force (N, 3), dissipated power, injected power, elastic energy, gaps (N,)),
+    and the walls' normal forces (bottom, top) (N,) each when ``with_pushes``."""
     theta, e_theta = chart_theta(pos, params.radius, params.flat)
     u = jnp.sum(vel * e_theta, -1)
     theta_top, theta_bot = theta_bounds(params)
@@ -219,27 +260,47 @@ def wall_terms(pos, vel, active, diameter, mass, params: Params, t):
     injected = jnp.sum(-push_bottom * wall_speed)
     dissipated = -jnp.sum(power_bottom + power_top)
     gaps = jnp.where(active, jnp.minimum(gap_bottom, gap_top), jnp.inf)
+    if with_pushes:
+        return force, dissipated, injected, jnp.sum(energy_bottom + energy_top), gaps, (push_bottom, push_top)
     return force, dissipated, injected, jnp.sum(energy_bottom + energy_top), gaps
 
 
-def interactions(pos, vel, active, diameter, mass, params: Params, t, neighbors=None) -> Interactions:
+def interactions(pos, vel, active, diameter, mass, params: Params, t, neighbors=None, spin=None) -> Interactions:
     """Every force on every disk at one instant (see the module docstring for the laws).
 
     ``neighbors``: None for the O(N^2) loop over all pairs (:func:`all_pairs`), or a
     :class:`sphere_md.neighbors.NeighborList` valid at ``pos`` (every pair closer than the largest diameter
     is in it) for the O(N) loop over its pairs (:func:`sphere_md.neighbors.neighbor_pairs`).  Both give the
     same outputs up to the round-off of the summation order.
+
+    ``spin`` = (omega, v_half, omega_half, xi, dt) for ``Params(spin=True)`` (:mod:`sphere_md.rotation`; needs
+    ``neighbors``): adds the contacts' springs and torques and the walls' friction.
     """
     act = active.astype(pos.dtype)
+    if spin is not None and neighbors is None:
+        raise ValueError("the model with spin keeps its tangential springs per neighbor-list pair: pass neighbors")
     frames = frame_of(pos) if (params.ablation == "frame-difference" and not params.flat) else None
     if neighbors is None:
         pair_loop = all_pairs(pos, vel, active, diameter, mass, params, frames)
     else:
         from sphere_md.neighbors import neighbor_pairs  # import here: neighbors builds on this module
 
-        pair_loop = neighbor_pairs(pos, vel, active, diameter, mass, params, neighbors, frames)
-    f_pair, diss_pair, e_pair, n_contacts, (max_ratio, max_disk), max_pair_power = pair_loop
-    f_wall, diss_wall, injected, e_wall, wall_gap = wall_terms(pos, vel, active, diameter, mass, params, t)
+        pair_loop = neighbor_pairs(pos, vel, active, diameter, mass, params, neighbors, frames, spin)
+    f_pair, diss_pair, e_pair, n_contacts, (max_ratio, max_disk), max_pair_power = pair_loop[:6]
+    f_wall, diss_wall, injected, e_wall, wall_gap, pushes = wall_terms(pos, vel, active, diameter, mass, params, t,
+                                                                       with_pushes=True)
+    extra = {}
+    if spin is not None:
+        from sphere_md.rotation import wall_friction_terms
+
+        torque, spring, removed = pair_loop[6]
+        e_phi = frame_of(pos)[1] if not params.flat else jnp.broadcast_to(jnp.array([1.0, 0.0, 0.0], pos.dtype),
+                                                                           pos.shape)
+        f_tan, wall_torque, diss_friction = wall_friction_terms(jnp.sum(vel * e_phi, -1), spin[0], diameter, mass,
+                                                                *pushes, params)
+        f_wall = f_wall + f_tan[..., None] * e_phi
+        diss_wall = diss_wall + diss_friction
+        extra = dict(torque=(torque + wall_torque) * act, spring=spring, spring_removed=removed)
     f_gravity = -(params.gravity * mass * act)[..., None] * up_tangent(pos, params.flat)
     e_gravity = jnp.sum(params.gravity * mass * act * height(pos, params.radius, params.flat))
     return Interactions(
@@ -252,4 +313,5 @@ def interactions(pos, vel, active, diameter, mass, params: Params, t, neighbors=
         max_overlap_disk=max_disk,
         min_wall_gap=wall_gap,
         max_pair_power=max_pair_power,
+        **extra,
     )

@@ -321,4 +321,5 @@ def pad_state(state: State, n_total: int) -> State:
         return jnp.concatenate([x, jnp.full((extra,), value, x.dtype)])
 
     return State(pad(state.theta, np.pi / 2), pad(state.phi, 0.0), pad(state.v_theta, 0.0), pad(state.v_phi, 0.0),
-                 pad(state.active, False), pad(state.diameter, 1.0), pad(state.mass, 1.0))
+                 pad(state.active, False), pad(state.diameter, 1.0), pad(state.mass, 1.0),
+                 None if state.omega is None else pad(state.omega, 0.0))

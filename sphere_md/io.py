@@ -75,6 +75,9 @@ def params_attrs(params) -> dict:
         "clamp_normal": int(params.clamp_normal),
         "contact_law": params.contact_law,
         "ablation": params.ablation,
+        "spin": int(params.spin),
+        "k_t": float(params.k_t),
+        "wall_friction": float(params.wall_friction),
     }
 
 
@@ -92,10 +95,14 @@ def to_xarray(result, attrs: dict | None = None) -> xr.Dataset:
         data[name] = ("time", np.asarray(series[name]))
     if "max_pair_power" in series:
         data["max_pair_dissipative_power"] = ("time", np.asarray(series["max_pair_power"]))
+    if "kinetic_energy_spin" in series:   # --spin: sum I omega^2 / 2 (total_energy includes it)
+        data["kinetic_energy_spin"] = ("time", np.asarray(series["kinetic_energy_spin"]))
     state = result.final_state
     for name in ("theta", "phi", "v_theta", "v_phi", "diameter", "mass"):
         data[name] = ("particle", np.asarray(getattr(state, name)))
     data["active"] = ("particle", np.asarray(state.active).astype(np.int8))
+    if getattr(state, "omega", None) is not None:
+        data["omega"] = ("particle", np.asarray(state.omega))
     if "trajectory_theta" in series:
         data["trajectory_theta"] = (("time", "particle"), np.asarray(series["trajectory_theta"]))
         data["trajectory_phi"] = (("time", "particle"), np.asarray(series["trajectory_phi"]))
@@ -105,6 +112,10 @@ def to_xarray(result, attrs: dict | None = None) -> xr.Dataset:
             ds[name].attrs.update(units=units, long_name=long_name)
     for name, units in (("theta", "rad"), ("phi", "rad"), ("v_theta", "sqrt(g d)"), ("v_phi", "sqrt(g d)")):
         ds[name].attrs["units"] = units
+    if "omega" in ds:
+        ds["omega"].attrs.update(units="sqrt(g / d)", long_name="disk spin about the normal")
+    if "kinetic_energy_spin" in ds:
+        ds["kinetic_energy_spin"].attrs.update(units="m g d", long_name="spin kinetic energy sum I omega^2 / 2")
     ds.time.attrs["units"] = "sqrt(d / g)"
     out = {"format": FORMAT_NAME, **params_attrs(result.params), **library_versions()}
     out.update({k: v for k, v in result.options.items()})

@@ -68,7 +68,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from sphere_md._pytree import dataclass, static_field
-from sphere_md.forces import _deepest, contact_pair_forces
+from sphere_md.forces import _deepest, contact_pair_forces, contact_pair_forces_spin
 from sphere_md.params import Params, theta_bounds
 from sphere_md.space import angles_of
 
@@ -474,7 +474,7 @@ def capacity_of(nbrs: NeighborList | None):
 
 # --- the pair loop over the list -------------------------------------------------------------------------
 
-def neighbor_pairs(pos, vel, active, diameter, mass, params: Params, idx, frames=None):
+def neighbor_pairs(pos, vel, active, diameter, mass, params: Params, idx, frames=None, spin=None):
     """The pair loop over a neighbor list: the same outputs as :func:`sphere_md.forces.all_pairs`.
 
     ``idx`` is a :class:`NeighborList` (its half list ``pair_i``, ``pair_j`` is used) or a dense symmetric
@@ -485,6 +485,10 @@ def neighbor_pairs(pos, vel, active, diameter, mass, params: Params, idx, frames
 
     Returns (force (N, 3) [m g], dissipated power (-sum of the dissipative forces' power), elastic energy
     [m g d], n_contacts, (max overlap ratio, its disk), max_pair_power).
+
+    ``spin`` = (omega, v_half, omega_half, xi, dt) (per disk, and xi per slot of the list's half list) for
+    the model with spin (:mod:`sphere_md.rotation`): then a seventh output (torque (N,), xi after the step
+    (P,), spring energy removed by resets) follows, and the energy includes the springs'.
     """
     if isinstance(idx, NeighborList):
         pair_i, pair_j = idx.pair_i, idx.pair_j
@@ -500,12 +504,26 @@ def neighbor_pairs(pos, vel, active, diameter, mass, params: Params, idx, frames
     if frames is not None:
         fi = (frames[0][i], frames[1][i])
         fj = (frames[0][j], frames[1][j])
-    terms = contact_pair_forces(pos[i], pos[j], vel[i], vel[j], diameter[i], diameter[j], mass[i], mass[j],
-                                pair_mask, params, fi, fj)
+    if spin is None:
+        terms = contact_pair_forces(pos[i], pos[j], vel[i], vel[j], diameter[i], diameter[j], mass[i], mass[j],
+                                    pair_mask, params, fi, fj)
+    else:
+        omega, v_half, omega_half, xi, dt = spin
+        terms = contact_pair_forces_spin(pos[i], pos[j], vel[i], vel[j], diameter[i], diameter[j], mass[i],
+                                         mass[j], pair_mask, params,
+                                         (omega[i], omega[j], v_half[i], v_half[j], omega_half[i], omega_half[j],
+                                          xi, dt))
     # Materialise the pair terms once: otherwise XLA fuses the whole pair chain (gathers, geometry, law) into
     # each of the reductions below and recomputes it for every one that a caller keeps.
-    force_i, force_j, power, energy, touching, ratio = jax.lax.optimization_barrier(terms)
+    terms = jax.lax.optimization_barrier(terms)
+    force_i, force_j, power, energy, touching, ratio = terms[:6]
     force = (jax.ops.segment_sum(force_i, i, n, indices_are_sorted=True)
              + jax.ops.segment_sum(force_j, j, n))
-    return (force, -jnp.sum(power), jnp.sum(energy), jnp.sum(touching), _deepest(ratio, n, i),
-            jnp.max(jnp.where(pair_mask, power, 0.0), initial=0.0))
+    out = (force, -jnp.sum(power), jnp.sum(energy), jnp.sum(touching), _deepest(ratio, n, i),
+           jnp.max(jnp.where(pair_mask, power, 0.0), initial=0.0))
+    if spin is None:
+        return out
+    torque_pair, xi_new, removed = terms[6:]
+    torque = (jax.ops.segment_sum(torque_pair, i, n, indices_are_sorted=True)
+              + jax.ops.segment_sum(torque_pair, j, n))
+    return out + ((torque, xi_new, jnp.sum(removed)),)

@@ -35,12 +35,16 @@ class Params:
       gravity           g along -z [g]
       drive_amplitude   amplitude A of the bottom parallel's vibration [d] (0 = undriven)
       drive_frequency   its frequency f [sqrt(g/d)]
+      k_t               tangential (Cundall-Strack) spring constant [m g / d], used only with ``spin``
+      wall_friction     Coulomb cap mu_w of the walls' tangential force [-], used only with ``spin`` (0 = the
+                        paper's frictionless parallels)
 
     Static (part of the compiled program):
       flat          the R -> infinity limit: a strip periodic along the band, same width 2 R latitude
       clamp_normal  clamp the normal force at zero (no dashpot pull), as most DEM codes do
       contact_law   "linear" (the paper's simplified Hertz, force K_n delta) or "hertz" (K_n delta^(3/2))
       ablation      "none", or one of the two classic mistakes of physics.md section 3 (science only)
+      spin          disk spin and tangential contact history (sphere_md.rotation): off = the paper's model
     """
 
     radius: jnp.ndarray = 10.0
@@ -53,10 +57,13 @@ class Params:
     gravity: jnp.ndarray = 1.0
     drive_amplitude: jnp.ndarray = 0.0
     drive_frequency: jnp.ndarray = 0.0
+    k_t: jnp.ndarray = 0.0
+    wall_friction: jnp.ndarray = 0.0
     flat: bool = static_field(default=False)
     clamp_normal: bool = static_field(default=False)
     contact_law: str = static_field(default="linear")
     ablation: str = static_field(default="none")
+    spin: bool = static_field(default=False)
 
     def replace(self, **changes) -> Params:
         import dataclasses
@@ -73,7 +80,7 @@ class Params:
 
 
 LEAF_NAMES = ("radius", "latitude", "k_n", "gamma_n", "gamma_s", "mu", "wall_restitution", "gravity",
-              "drive_amplitude", "drive_frequency")
+              "drive_amplitude", "drive_frequency", "k_t", "wall_friction")
 
 
 def theta_bounds(params: Params):

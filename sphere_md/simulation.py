@@ -128,16 +128,31 @@ def observe(carry: SimCarry, params: Params, t, integrator: str, trajectory: boo
     pos_vel = _embedded(state, params)
     inter = interactions(*pos_vel, state.active, state.diameter, state.mass, params, t, carry.neighbors)
     ke = kinetic_energy(state)
+    l_z = angular_momentum_z(state, params)
+    extra = {}
+    if params.spin:
+        from sphere_md import rotation
+
+        spin = carry.integrator.spin
+        ke_spin = rotation.spin_kinetic_energy(spin.omega, state.mass, state.diameter, state.active)
+        l_z = l_z + rotation.spin_angular_momentum_z(pos_vel[0], spin.omega, state.mass, state.diameter,
+                                                     state.active, params.flat)
+        extra = {"kinetic_energy_spin": ke_spin}
+    # the springs' energy is not in this evaluation (it has no history): add the carry's
+    pe = inter.potential_energy
+    if params.spin:
+        pe = pe + 0.5 * params.k_t * jnp.sum(carry.integrator.spin.history.xi ** 2)
     record = {
         "kinetic_energy": ke,
-        "potential_energy": inter.potential_energy,
-        "total_energy": ke + inter.potential_energy,
+        "potential_energy": pe,
+        "total_energy": ke + extra.get("kinetic_energy_spin", 0.0) + pe,
         "dissipated_energy": carry.dissipated.total,
         "injected_energy": carry.injected.total,
         "n_contacts": inter.n_contacts,
-        "angular_momentum_z": angular_momentum_z(state, params),
+        "angular_momentum_z": l_z,
         "kinetic_energy_rotation": kinetic_energy_rotation(state, params),
         "max_pair_power": inter.max_pair_power,
+        **extra,
     }
     if trajectory:
         record["trajectory_theta"] = state.theta
@@ -254,10 +269,15 @@ def _observe_jit(carry, params, t, integrator, trajectory):
 
 
 # ------------------------------------------------------------------------------------- the neighbor list, host side
-def resolve_pairs(pairs: str, n_slots: int) -> str:
-    """"all" or "neighbor" for a ``pairs`` option ("auto": the list from AUTO_NEIGHBOR_MIN_N disk slots on)."""
+def resolve_pairs(pairs: str, n_slots: int, spin: bool = False) -> str:
+    """"all" or "neighbor" for a ``pairs`` option ("auto": the list from AUTO_NEIGHBOR_MIN_N disk slots on, and
+    always with ``spin``, whose tangential springs live on the list's pairs)."""
     if pairs not in PAIRS:
         raise ValueError(f"pairs must be one of {', '.join(PAIRS)}, got {pairs!r}")
+    if spin:
+        if pairs == "all":
+            raise ValueError("the model with spin needs the neighbor list: use pairs='auto' or 'neighbor'")
+        return "neighbor"
     if pairs == "auto":
         return "neighbor" if n_slots >= AUTO_NEIGHBOR_MIN_N else "all"
     return pairs
@@ -275,8 +295,23 @@ def _positions_jit(integrator_carry, params, integrator, batched=False):
     return jax.vmap(one)(integrator_carry, params) if batched else one(integrator_carry, params)
 
 
+@functools.partial(jax.jit, static_argnames=("batched",))
+def _remap_springs(history, nbrs, batched):
+    from sphere_md.rotation import remap_history
+
+    def one(h, nb):
+        return remap_history(h, nb, nb.idx.shape[0])
+
+    return jax.vmap(one)(history, nbrs) if batched else one(history, nbrs)
+
+
 def _with_list(carry: SimCarry, nbrs, batched: bool) -> SimCarry:
     dtype = carry.neighbor_skin.dtype
+    spin = getattr(carry.integrator, "spin", None)
+    if spin is not None and nbrs is not None and spin.history.pair_i.shape != nbrs.pair_i.shape:
+        # a list of another size (allocated, re-allocated): the springs move onto its pairs before the scan
+        spin = dataclasses.replace(spin, history=_remap_springs(spin.history, nbrs, batched))
+        carry = dataclasses.replace(carry, integrator=dataclasses.replace(carry.integrator, spin=spin))
     capacity, skin = _neighbor_fields(nbrs, dtype)
     if nbrs is not None:
         skin = jnp.asarray(nbrs.skin, dtype)
@@ -379,7 +414,7 @@ def simulate(params: Params, state: State, *, steps: int = 10000, dt: float = 1e
     given_params = params
     params = params.astype(dtype)
     n_records = steps // record_every
-    mode = resolve_pairs(pairs, int(state.theta.shape[-1]))
+    mode = resolve_pairs(pairs, int(state.theta.shape[-1]), params.spin)
     options = dict(steps=steps, dt=dt, record_every=record_every, integrator=integrator, t0=t0, pairs=mode)
     stats = dict(redone_chunks=0, builds=0)
     if carry is None:

@@ -16,6 +16,8 @@ class State:
     active          bool mask (N,): inactive slots feel and exert nothing and count in no observable
     diameter        disk diameter [d], (N,): all 1 in the paper's model (room for polydispersity)
     mass            disk mass [m], (N,): all 1 in the paper's model
+    omega           spin about the normal [sqrt(g/d)], (N,), or None (the paper's model has no spin;
+                    ``Params(spin=True)`` starts from zero spin when it is None)
 
     On the flat strip the same fields hold the strip's chart: x = R phi along the band,
     y = R (pi/2 - theta) across it, v_x = v_phi, v_y = -v_theta.
@@ -28,13 +30,14 @@ class State:
     active: jnp.ndarray
     diameter: jnp.ndarray
     mass: jnp.ndarray
+    omega: jnp.ndarray | None = None
 
     @property
     def n(self) -> int:
         return self.theta.shape[-1]
 
 
-def make_state(theta, phi, v_theta, v_phi, active=None, diameter=None, mass=None, dtype=None) -> State:
+def make_state(theta, phi, v_theta, v_phi, active=None, diameter=None, mass=None, dtype=None, omega=None) -> State:
     """Build a State from arrays; missing ``active``/``diameter``/``mass`` default to all-True / 1 / 1."""
     theta = jnp.asarray(theta, dtype)
     dtype = theta.dtype
@@ -47,4 +50,5 @@ def make_state(theta, phi, v_theta, v_phi, active=None, diameter=None, mass=None
         active=jnp.ones(theta.shape, bool) if active is None else jnp.asarray(active, bool),
         diameter=ones if diameter is None else jnp.asarray(diameter, dtype),
         mass=ones if mass is None else jnp.asarray(mass, dtype),
+        omega=None if omega is None else jnp.asarray(omega, dtype),
     )

@@ -119,6 +119,9 @@ def test_pair_loop_and_forces_equal_all_pairs_on_a_dense_packing(dense):
     mine = interactions(pos, vel, state.active, state.diameter, state.mass, params, 0.3, neighbors=nbrs)
     assert float(full.dissipated_power) > 0
     for name, x, y in zip(full._fields, full, mine, strict=True):
+        if x is None:                                        # the spin model's fields
+            assert y is None, name
+            continue
         x, y = np.asarray(x), np.asarray(y)
         finite = np.isfinite(x)                              # min_wall_gap is inf for inactive disks
         np.testing.assert_array_equal(np.isfinite(y), finite, err_msg=name)

@@ -63,6 +63,13 @@ def add_model_options(parser: argparse.ArgumentParser, geometry: bool = True, n:
     g.add_argument("--drive-frequency", type=_float, default=MODEL_DEFAULTS["drive_frequency"],
                    help="frequency of the vibration in sqrt(g/d)")
     if bidisperse:
+        g.add_argument("--spin", action="store_true",
+                       help="disk spin and Cundall-Strack tangential springs (sphere_md.rotation; off = the paper's "
+                            "model; needs the neighbor list and --integrator verlet)")
+        g.add_argument("--k-t", type=_float, default=0.0,
+                       help="tangential spring constant k_t in m g / d, with --spin (0 = viscous shear only)")
+        g.add_argument("--wall-friction", type=_float, default=0.0,
+                       help="Coulomb cap mu_w of the parallels' tangential force, with --spin (0 = frictionless)")
         g.add_argument("--bidisperse", default=None, metavar="D1:D2:FRAC",
                        help="a two-size mixture instead of equal disks: diameters D1 and D2 in d (> 0) and the number "
                             "fraction FRAC in [0, 1] of D1 disks (round(FRAC N) of them, randomly placed), e.g. "
@@ -182,10 +189,22 @@ def params_from_args(args, radius: float, latitude_deg: float) -> Params:
     """Params for the parsed options with the given geometry (latitude in degrees, checked to be in (0, 90))."""
     check_range("--radius", radius, 0.0, None, low_open=True)
     check_range("--latitude", latitude_deg, 0.0, 90.0, low_open=True, high_open=True)
+    if getattr(args, "spin", False):
+        check_range("--k-t", args.k_t, 0.0, None)
+        check_range("--wall-friction", args.wall_friction, 0.0, None)
+        if args.integrator != "verlet":
+            raise InputError(f"--spin runs with --integrator verlet only, got {args.integrator!r}")
+        if args.pairs == "all":
+            raise InputError("--spin keeps its tangential springs on the neighbor list's pairs: use --pairs auto or "
+                             "neighbor, not all")
+    elif getattr(args, "k_t", 0.0) or getattr(args, "wall_friction", 0.0):
+        raise InputError("--k-t and --wall-friction act only with --spin; add --spin or drop them")
     return Params(radius=radius, latitude=math.radians(latitude_deg), k_n=args.k_n, gamma_n=args.gamma_n,
                   gamma_s=args.gamma_s, mu=args.mu, wall_restitution=args.wall_restitution, gravity=args.gravity,
                   drive_amplitude=args.drive_amplitude, drive_frequency=args.drive_frequency, flat=args.flat,
-                  clamp_normal=args.clamp_normal, contact_law=args.contact_law, ablation=args.ablation)
+                  clamp_normal=args.clamp_normal, contact_law=args.contact_law, ablation=args.ablation,
+                  spin=bool(getattr(args, "spin", False)), k_t=getattr(args, "k_t", 0.0),
+                  wall_friction=getattr(args, "wall_friction", 0.0))
 
 
 def run_attrs(args) -> dict:

@@ -243,7 +243,7 @@ def _new_run(args):
                              max_area_fraction=FORCED_AREA_FRACTION if args.force else MAX_AREA_FRACTION)
     attrs = run_attrs(args)
     attrs["bidisperse"] = format_bidisperse(bidisperse)
-    attrs["pairs"] = resolve_pairs(args.pairs, n)  # the choice made, so that a resumed run makes the same
+    attrs["pairs"] = resolve_pairs(args.pairs, n, params.spin)  # the choice made, so that a resumed run makes the same
     attrs.update(kind="run", n=n, latitude=latitude, init=args.init or "none", trajectory=int(args.trajectory),
                  band_width=2 * radius * math.radians(latitude), checkpoint_every=every)
     run = dict(steps=steps, dt=dt, record_every=record_every, integrator=args.integrator, trajectory=args.trajectory,
@@ -279,6 +279,9 @@ def _resumed_run(args):
                          where)
     out = args.out or args.resume
     check_output_path(out)
+    if int(a.get("spin", 0)):
+        raise InputError(f"{where} is a --spin run: resuming one is not supported yet (its contact springs would "
+                         "need the neighbor list before the checkpoint is read); start it again instead")
     enable_x64_for(a)
     dtype = np.dtype(np.float64 if int(a["x64"]) else np.float32)
     static = Params(flat=bool(int(a["flat"])), clamp_normal=bool(int(a["clamp_normal"])),

@@ -13,6 +13,10 @@ Symplectic and time reversible for the conservative part; second order with the 
 v_pred, not v_half.  The dissipated work of the step is the trapezoid (dt/2)(P(t) + P(t + dt)) of the
 dissipative forces' true power.  On the strip the drift is the straight line (x periodic).
 
+``"verlet-half"`` is the same step with v_pred replaced by v_half: the textbook convention of LAMMPS's
+``fix nve``, identical for conservative forces (same positions, same velocities) and first order in the
+dashpot velocity; experiments/lammps_crosscheck.py uses it to reproduce LAMMPS step for step.
+
 ``ablation="no-connection"`` replaces the geodesic drift by the coordinate drift theta += theta' dt,
 phi += phi' dt that keeps the coordinate velocities (theta', phi') (and the coordinate acceleration):
 the classic mistake of dropping the Christoffel terms (physics.md section 3).
@@ -20,8 +24,12 @@ the classic mistake of dropping the Christoffel terms (physics.md section 3).
 
 from __future__ import annotations
 
+from typing import Any
+
+import jax
 import jax.numpy as jnp
 
+from sphere_md import rotation
 from sphere_md._pytree import dataclass
 from sphere_md.forces import interactions
 from sphere_md.integrators.base import Integrator, StepInfo, register
@@ -40,6 +48,7 @@ class VerletCarry:
     active: jnp.ndarray
     diameter: jnp.ndarray
     mass: jnp.ndarray
+    spin: Any = None          # rotation.SpinCarry with Params(spin=True), else None
 
 
 def geodesic_drift(n, v, a, radius, dt):
@@ -88,8 +97,28 @@ def coordinate_drift(n, v, a, radius, dt):
     return n_new, v_new, a_new
 
 
-def _evaluate(pos, vel, carry, params, t, neighbors):
-    return interactions(pos, vel, carry.active, carry.diameter, carry.mass, params, t, neighbors)
+def _evaluate(pos, vel, carry, params, t, neighbors, spin=None):
+    return interactions(pos, vel, carry.active, carry.diameter, carry.mass, params, t, neighbors, spin)
+
+
+def _init_spin(state: State, params: Params, pos, vel, carry, t, neighbors):
+    """The SpinCarry at ``state`` (zero spin unless the state has one) and the interactions there."""
+    if neighbors is None:
+        raise ValueError("Params(spin=True) needs the neighbor list (pairs='neighbor'): the tangential springs "
+                         "are kept per pair of its half list")
+    omega = jnp.zeros_like(state.theta) if state.omega is None else state.omega
+    history = rotation.empty_history(neighbors, pos.dtype)
+    inter = _evaluate(pos, vel, carry, params, t, neighbors, (omega, vel, omega, history.xi, 0.0))
+    alpha = inter.torque / rotation.moment_of_inertia(state.mass, state.diameter)
+    return rotation.SpinCarry(omega, alpha, rotation.ContactHistory(neighbors.pair_i, neighbors.pair_j, inter.spring)), inter
+
+
+def _history_for(history, neighbors, n):
+    """The springs on the pairs of ``neighbors`` (remapped only when the list was rebuilt)."""
+    if history.pair_i.shape != neighbors.pair_i.shape:      # a re-allocated list (a redone chunk, a resume)
+        return rotation.remap_history(history, neighbors, n)
+    same = jnp.all(history.pair_i == neighbors.pair_i) & jnp.all(history.pair_j == neighbors.pair_j)
+    return jax.lax.cond(same, lambda: history, lambda: rotation.remap_history(history, neighbors, n))
 
 
 def init(state: State, params: Params, t=0.0, neighbors=None) -> VerletCarry:
@@ -100,17 +129,25 @@ def init(state: State, params: Params, t=0.0, neighbors=None) -> VerletCarry:
     pos, vel = to_embedded(state.theta, state.phi, state.v_theta, state.v_phi, params.radius, params.flat)
     carry = VerletCarry(pos, vel, jnp.zeros_like(vel), jnp.zeros((), pos.dtype), jnp.zeros((), pos.dtype),
                         state.active, state.diameter, state.mass)
-    inter = _evaluate(pos, vel, carry, params, t, neighbors)
+    spin = None
+    if params.spin:
+        spin, inter = _init_spin(state, params, pos, vel, carry, t, neighbors)
+    else:
+        inter = _evaluate(pos, vel, carry, params, t, neighbors)
     return VerletCarry(pos, vel, inter.force / state.mass[..., None], inter.dissipated_power,
-                       inter.injected_power, state.active, state.diameter, state.mass)
+                       inter.injected_power, state.active, state.diameter, state.mass, spin)
 
 
-def step(carry: VerletCarry, params: Params, t, dt, neighbors=None):
+def step(carry: VerletCarry, params: Params, t, dt, neighbors=None, second_order_velocity: bool = True):
     """One kick-drift-kick step t -> t + dt (module docstring).
+
+    ``second_order_velocity=False`` evaluates the velocity-dependent forces at v_half (``"verlet-half"``).
 
     ``neighbors``: a neighbor list valid at the positions after the drift (None = all pairs); the run loop
     keeps it valid (:mod:`sphere_md.neighbors`: skin / 4 rule).
     """
+    if params.spin:
+        return _step_spin(carry, params, t, dt, neighbors, second_order_velocity)
     v_half = carry.vel + 0.5 * dt * carry.accel
     if params.flat:
         period = 2 * jnp.pi * params.radius
@@ -121,7 +158,7 @@ def step(carry: VerletCarry, params: Params, t, dt, neighbors=None):
         pos, v_half, accel_old = coordinate_drift(carry.pos, v_half, carry.accel, params.radius, dt)
     else:
         pos, v_half, accel_old = geodesic_drift(carry.pos, v_half, carry.accel, params.radius, dt)
-    v_pred = v_half + 0.5 * dt * accel_old
+    v_pred = v_half + 0.5 * dt * accel_old if second_order_velocity else v_half
     inter = _evaluate(pos, v_pred, carry, params, t + dt, neighbors)
     accel = inter.force / carry.mass[..., None]
     vel = v_half + 0.5 * dt * accel
@@ -129,6 +166,40 @@ def step(carry: VerletCarry, params: Params, t, dt, neighbors=None):
                     0.5 * dt * (carry.injected_power + inter.injected_power), inter)
     new = VerletCarry(pos, vel, accel, inter.dissipated_power, inter.injected_power,
                       carry.active, carry.diameter, carry.mass)
+    return new, info
+
+
+def _step_spin(carry: VerletCarry, params: Params, t, dt, neighbors, second_order_velocity: bool):
+    """The step with spin (:mod:`sphere_md.rotation`): omega kicked like v, the drift about J on the sphere,
+    the springs advanced with the half-step slip velocity, their reset energy added to the dissipated work."""
+    if neighbors is None:
+        raise ValueError("Params(spin=True) needs the neighbor list (pairs='neighbor')")
+    spin = carry.spin
+    inertia = rotation.moment_of_inertia(carry.mass, carry.diameter)
+    v_half = carry.vel + 0.5 * dt * carry.accel
+    omega_half = spin.omega + 0.5 * dt * spin.alpha
+    if params.flat:
+        period = 2 * jnp.pi * params.radius
+        pos = carry.pos + dt * v_half
+        pos = pos.at[..., 0].set(jnp.mod(pos[..., 0], period))
+        accel_old = carry.accel
+    else:
+        pos, v_half, accel_old = rotation.spin_drift(carry.pos, v_half, carry.accel, omega_half, carry.mass,
+                                                     carry.diameter, params.radius, dt)
+    v_pred = v_half + 0.5 * dt * accel_old if second_order_velocity else v_half
+    omega_pred = omega_half + 0.5 * dt * spin.alpha if second_order_velocity else omega_half
+    history = _history_for(spin.history, neighbors, carry.pos.shape[0])
+    inter = _evaluate(pos, v_pred, carry, params, t + dt, neighbors,
+                      (omega_pred, v_half, omega_half, history.xi, dt))
+    accel = inter.force / carry.mass[..., None]
+    alpha = inter.torque / inertia
+    vel = v_half + 0.5 * dt * accel
+    omega = omega_half + 0.5 * dt * alpha
+    info = StepInfo(0.5 * dt * (carry.dissipated_power + inter.dissipated_power) + inter.spring_removed,
+                    0.5 * dt * (carry.injected_power + inter.injected_power), inter)
+    new_spin = rotation.SpinCarry(omega, alpha, rotation.ContactHistory(history.pair_i, history.pair_j, inter.spring))
+    new = VerletCarry(pos, vel, accel, inter.dissipated_power, inter.injected_power,
+                      carry.active, carry.diameter, carry.mass, new_spin)
     return new, info
 
 
@@ -140,10 +211,21 @@ def positions(carry: VerletCarry, params: Params):
 
 def to_state(carry: VerletCarry, params: Params) -> State:
     theta, phi, v_theta, v_phi = from_embedded(carry.pos, carry.vel, params.radius, params.flat)
-    return State(theta, phi, v_theta, v_phi, carry.active, carry.diameter, carry.mass)
+    omega = None if carry.spin is None else carry.spin.omega
+    return State(theta, phi, v_theta, v_phi, carry.active, carry.diameter, carry.mass, omega)
 
 
 @register("verlet")
 def velocity_verlet() -> Integrator:
     """The geodesic velocity Verlet integrator (the default)."""
     return Integrator("verlet", init, step, to_state, positions)
+
+
+def _step_half(carry: VerletCarry, params: Params, t, dt, neighbors=None):
+    return step(carry, params, t, dt, neighbors, second_order_velocity=False)
+
+
+@register("verlet-half")
+def velocity_verlet_half() -> Integrator:
+    """Velocity Verlet with the dashpots at v_half (LAMMPS's fix nve convention; first order in them)."""
+    return Integrator("verlet-half", init, _step_half, to_state, positions)
