@@ -10,16 +10,27 @@ Its derivative dJ/dp with respect to any traced leaf p of :class:`sphere_md.para
 gamma_n and gamma_s [sqrt(g/d)], mu, wall_restitution [-], ...) is the exact derivative of the discrete map
 (the integrator's steps), computed by automatic differentiation:
 
-* ``mode="reverse"``: ``jax.value_and_grad`` through the whole ``lax.scan`` of
+* ``mode="reverse"``: ``jax.grad`` through the whole ``lax.scan`` of
   :func:`sphere_md.simulation.scan_records` with nested ``jax.checkpoint`` (``remat=True``: each step and each
   record is rematerialised), so reverse mode stores one carry per record plus one per step of a record,
-  O((steps / record_every + record_every) N) memory instead of O(steps N^2);
+  O((steps / record_every + record_every) N) memory, plus one step's backward pass through the pair loop
+  (O(N^2) with all pairs, O(N) with the neighbor list), instead of O(steps N^2);
 * ``mode="forward"``: ``jax.jacfwd`` (one tangent per parameter, carried along with the rollout; memory
   independent of the number of steps) -- the better choice for a few parameters.
 
-Both give the same number to round-off.  An ensemble (``replicas`` K > 1, seeds seed .. seed + K - 1 drawn
-with :func:`sphere_md.initial.random_state` exactly as ``sphere-md run --seed`` draws them) is one ``vmap``;
-the result is the ensemble mean of J and of each dJ/dp with the standard error std / sqrt(K) (ddof = 1).
+Both give the same number to round-off.  The pair loop is chosen as in :func:`sphere_md.simulate` (``pairs``:
+"auto" takes all N^2 pairs below AUTO_NEIGHBOR_MIN_N disks and the O(N) neighbor list from there on).  The
+list's indices are integers, so no derivative flows through them, and its rebuild (a ``lax.cond`` inside the
+differentiated scan) only selects which pairs are evaluated: the derivative is that of the same discrete map,
+equal to the all-pairs one to round-off.  Its capacities are sized on the host by a forward run (objective
+only), redone with a larger list after an overflow, as ``simulate`` redoes a chunk; the derivative run checks
+its own list again.  Cost at N = 100, 20 000 steps (benchmarks/gradient_memory.py, docs/results/sensitivity.md):
+the list's gradient is 15-20x faster and needs 2.1x less memory than the all-pairs one (4.1x the time and 18x
+the memory of the list's own forward run, whose footprint is O(N) while reverse mode keeps ~300 carries).
+
+An ensemble (``replicas`` K > 1, seeds seed .. seed + K - 1 drawn with :func:`sphere_md.initial.random_state`
+exactly as ``sphere-md run --seed`` draws them) is one ``vmap``; the result is the ensemble mean of J and of
+each dJ/dp with the standard error std / sqrt(K) (ddof = 1).
 
 What the derivative is at the kinks of the law (sphere_md.forces; the derivative is that of the branch the
 discrete trajectory takes, i.e. a one-sided derivative, never NaN):
@@ -68,16 +79,20 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from sphere_md import neighbors as nl
 from sphere_md.initial import random_state
 from sphere_md.observables import kinetic_energy
 from sphere_md.params import LEAF_NAMES, Params
-from sphere_md.simulation import FAULTS, initial_carry, scan_records
+from sphere_md.simulation import DEFAULT_SKIN, FAULTS, initial_carry, resolve_pairs, scan_records
+from sphere_md.space import to_embedded
 from sphere_md.state import State
 
 #: Params leaves a derivative may be taken with respect to (every traced leaf).
 DIFFERENTIABLE = LEAF_NAMES
 DEFAULT_WRT = ("gamma_n", "gamma_s", "k_n")
 MODES = ("reverse", "forward")
+# The vmapped replica axis: members of an ensemble agree on when to rebuild their neighbor lists (one lax.cond).
+_REPLICA_AXIS = "replica"
 
 
 def check_wrt(wrt) -> tuple[str, ...]:
@@ -141,12 +156,14 @@ def _stop(tree):
     return jax.tree_util.tree_map(jax.lax.stop_gradient, tree)
 
 
-def _ke_series(x, params: Params, state: State, dt, t0, *, wrt, integrator, n_records, record_every,
+def _ke_series(x, params: Params, state: State, nbrs, dt, t0, *, wrt, integrator, n_records, record_every,
                window_records, guards, remat):
-    """KE at t_0 .. t_{n_records} of one trajectory (n_records + 1,), and its (fault, step, disk) triple."""
+    """KE at t_0 .. t_{n_records} of one trajectory (n_records + 1,), its (fault, step, disk) triple, and the
+    final neighbor list (None with all pairs; its ``overflow`` flag says whether the run must be redone)."""
     params = _with_leaves(params, wrt, x)
-    carry = initial_carry(state, params, integrator, t0)
-    options = dict(integrator=integrator, record_every=record_every, guards=guards, remat=remat)
+    carry = initial_carry(state, params, integrator, t0, neighbors=nbrs)
+    options = dict(integrator=integrator, record_every=record_every, guards=guards, remat=remat,
+                   axis_name=None if nbrs is None else _REPLICA_AXIS)
     t0 = jnp.asarray(t0, dt.dtype)
     pieces = [kinetic_energy(state)[None]]
     if window_records is None or window_records >= n_records:
@@ -164,51 +181,76 @@ def _ke_series(x, params: Params, state: State, dt, t0, *, wrt, integrator, n_re
         if rest:
             carry, records = scan_records(_stop(carry), params, dt, t0, n_records=rest, **options)
             pieces.append(records["kinetic_energy"])
-    return jnp.concatenate(pieces), (carry.fault, carry.fault_step, carry.fault_disk)
+    return jnp.concatenate(pieces), (carry.fault, carry.fault_step, carry.fault_disk), carry.neighbors
 
 
 _STATIC = ("wrt", "integrator", "n_records", "record_every", "window_records", "guards", "remat")
 
 
 @functools.partial(jax.jit, static_argnames=_STATIC + ("mode", "with_gradient"))
-def _objective_batch(x, params, states, dt, t0, mask, *, mode, with_gradient, **static):
-    """Per replica: objective (K,), gradient (K, len(wrt)) (zeros without ``with_gradient``), KE series, faults."""
+def _objective_batch(x, params, states, nbrs, dt, t0, mask, *, mode, with_gradient, **static):
+    """Per replica: objective (K,), gradient (K, len(wrt)) (zeros without ``with_gradient``), KE series, faults,
+    final neighbor lists (``nbrs``: None for all pairs, or lists with a leading replica axis)."""
 
-    def objective(x, state):
-        ke, fault = _ke_series(x, params, state, dt, t0, **static)
-        return jnp.sum(ke * mask) / jnp.sum(mask), (ke, fault)
+    def one(state, nb):
+        def objective(x_):
+            ke, fault, final = _ke_series(x_, params, state, nb, dt, t0, **static)
+            value = jnp.sum(ke * mask) / jnp.sum(mask)
+            return value, (value, ke, fault, final)
 
-    def one(state):
         if not with_gradient:
-            value, aux = objective(x, state)
-            return value, jnp.zeros_like(x), aux
+            _, (value, *aux) = objective(x)
+            return value, jnp.zeros_like(x), *aux
         if mode == "reverse":
-            (value, aux), grad = jax.value_and_grad(objective, has_aux=True)(x, state)
-            return value, grad, aux
-        def with_value(x_):
-            value, aux = objective(x_, state)
-            return value, (value, aux)
+            grad, (value, *aux) = jax.grad(objective, has_aux=True)(x)
+        else:
+            grad, (value, *aux) = jax.jacfwd(objective, has_aux=True)(x)
+        return value, grad, *aux
 
-        grad, (value, aux) = jax.jacfwd(with_value, has_aux=True)(x)
-        return value, grad, aux
-
-    value, grad, (ke, fault) = jax.vmap(one)(states)
-    return value, grad, ke, fault
+    return jax.vmap(one, axis_name=_REPLICA_AXIS)(states, nbrs)
 
 
 @functools.partial(jax.jit, static_argnames=_STATIC)
-def _series_jacobian_batch(x, params, states, dt, t0, **static):
-    """Per replica: KE series (K, T) and its forward-mode Jacobian d KE(t_k) / d x (K, T, len(wrt))."""
+def _series_jacobian_batch(x, params, states, nbrs, dt, t0, **static):
+    """Per replica: KE series (K, T), its forward-mode Jacobian d KE(t_k) / d x (K, T, len(wrt)), faults, lists."""
 
-    def one(state):
+    def one(state, nb):
         def with_value(x_):
-            ke, fault = _ke_series(x_, params, state, dt, t0, **static)
-            return ke, (ke, fault)
+            ke, fault, final = _ke_series(x_, params, state, nb, dt, t0, **static)
+            return ke, (ke, fault, final)
 
-        jac, (ke, fault) = jax.jacfwd(with_value, has_aux=True)(x)
-        return ke, jac, fault
+        jac, (ke, fault, final) = jax.jacfwd(with_value, has_aux=True)(x)
+        return ke, jac, fault, final
 
-    return jax.vmap(one)(states)
+    return jax.vmap(one, axis_name=_REPLICA_AXIS)(states, nbrs)
+
+
+# --- the pair loop: all pairs or a neighbor list, sized on the host ----------------------------------------
+
+def neighbor_list_for(params: Params, states: State, pairs: str = "auto", skin: float = DEFAULT_SKIN):
+    """None (all pairs) or a neighbor list with a leading replica axis, allocated at ``states``' positions.
+
+    ``pairs`` as for :func:`sphere_md.simulate` ("auto": the list from AUTO_NEIGHBOR_MIN_N disk slots on).
+    Its capacities are those found at the initial positions; a rollout that outgrows them sets the list's
+    ``overflow`` flag and is redone with a larger one (:func:`_until_fits`).
+    """
+    if resolve_pairs(pairs, int(states.theta.shape[-1]), spin=bool(getattr(params, "spin", False))) == "all":
+        return None
+    pos, _ = to_embedded(states.theta, states.phi, states.v_theta, states.v_phi, params.radius, params.flat)
+    return nl.allocate(pos, states.active, states.diameter, params, skin=skin)
+
+
+def _until_fits(run, nbrs, params: Params, states: State):
+    """Host: ``run(nbrs)``, whose outputs end with the final lists, redone with a larger list while any replica's
+    list overflowed (as :func:`sphere_md.simulate` redoes a chunk: pairs are never dropped).
+    Returns (outputs on the host, the list that fitted)."""
+    while True:
+        out = jax.device_get(run(nbrs))
+        final = out[-1]
+        if final is None or not np.any(np.asarray(final.overflow)):
+            return out, nbrs
+        pos, _ = to_embedded(states.theta, states.phi, states.v_theta, states.v_phi, params.radius, params.flat)
+        nbrs = nl.reallocate(final, pos, states.active, states.diameter, params)
 
 
 def _prepare(params: Params, states: State, wrt, steps, dt, record_every, window, integrator, guards, remat,
@@ -316,7 +358,8 @@ def sensitivity(params: Params, state_or_states=None, wrt=DEFAULT_WRT, *, steps:
                 record_every: int = 100, average_from: float = 0.0, integrator: str = "verlet",
                 mode: str = "reverse", window: float | None = None, n: int | None = None, replicas: int = 1,
                 seed: int = 0, speed: float = 1.0, zero_momentum: bool = False, t0: float = 0.0,
-                guards: bool = True, remat: bool = True, dtype=None) -> SensitivityResult:
+                guards: bool = True, remat: bool = True, dtype=None, pairs: str = "auto",
+                skin: float = DEFAULT_SKIN) -> SensitivityResult:
     """Time-averaged kinetic energy J and its derivatives dJ/dp for p in ``wrt`` (see the module docstring).
 
     ``state_or_states``: a State, a State batched on a leading replica axis, or a list of States; if None,
@@ -326,6 +369,11 @@ def sensitivity(params: Params, state_or_states=None, wrt=DEFAULT_WRT, *, steps:
     ``mode``: "reverse" (value_and_grad, nested remat when ``remat``) or "forward" (jacfwd).
     ``window``: truncated-backpropagation window tau [sqrt(d/g)], a multiple of record_every * dt (None: the
     exact derivative through the whole rollout).  Params and states share the states' float dtype.
+    ``pairs``, ``skin``: the pair loop, as for :func:`sphere_md.simulate` ("auto": all N^2 pairs below
+    AUTO_NEIGHBOR_MIN_N disk slots, the O(N) neighbor list from there on; the choice is
+    ``result.options["pairs"]``).  The derivative is that of the same discrete map either way (the list's
+    integer indices carry no derivative); with the list, a forward run (objective only) first sizes it, redone
+    with a larger list after an overflow, and the derivative run is redone likewise if its list overflows.
     """
     if mode not in MODES:
         raise ValueError(f"mode must be one of {', '.join(MODES)}, got {mode!r}")
@@ -340,14 +388,24 @@ def sensitivity(params: Params, state_or_states=None, wrt=DEFAULT_WRT, *, steps:
                                             guards, remat, t0)
     times = record_times(steps, dt, record_every, t0)
     mask = jnp.asarray(average_mask(times, average_from, dt), states.theta.dtype)
-    value, grad, ke, fault = jax.device_get(
-        _objective_batch(x, p, states, dt_arr, t0_arr, mask, mode=mode, with_gradient=True, **static))
+
+    def run(with_gradient):
+        return lambda nb: _objective_batch(x, p, states, nb, dt_arr, t0_arr, mask, mode=mode,
+                                           with_gradient=with_gradient, **static)
+
+    nbrs = neighbor_list_for(p, states, pairs, skin)
+    if nbrs is not None:
+        _, nbrs = _until_fits(run(False), nbrs, p, states)
+    (value, grad, ke, fault, _), nbrs = _until_fits(run(True), nbrs, p, states)
     wrt = static["wrt"]
     j_mean, j_err = _mean_stderr(value)
     g_mean, g_err = _mean_stderr(grad)
     options = dict(steps=steps, dt=dt, record_every=record_every, average_from=average_from,
                    integrator=integrator, mode=mode, window=window, replicas=int(value.shape[0]), t0=t0,
-                   seed=seed if state_or_states is None else "none", remat=int(remat), guards=int(guards))
+                   seed=seed if state_or_states is None else "none", remat=int(remat), guards=int(guards),
+                   pairs="all" if nbrs is None else "neighbor")
+    if nbrs is not None:
+        options["skin"] = float(np.max(np.asarray(nbrs.skin)))
     return SensitivityResult(
         objective=float(j_mean), objective_stderr=float(j_err),
         gradient={name: float(g_mean[i]) for i, name in enumerate(wrt)},
@@ -360,19 +418,23 @@ def sensitivity(params: Params, state_or_states=None, wrt=DEFAULT_WRT, *, steps:
 
 def objective_replicas(params: Params, states: State, *, steps: int, dt: float, record_every: int,
                        average_from: float = 0.0, integrator: str = "verlet", t0: float = 0.0,
-                       guards: bool = True):
-    """J of each replica (K,) without derivatives, and the status (for finite differences)."""
+                       guards: bool = True, pairs: str = "auto", skin: float = DEFAULT_SKIN):
+    """J of each replica (K,) without derivatives, and the status (for finite differences).
+
+    ``pairs``, ``skin``: as for :func:`sensitivity` (the same default, so differences check its derivative)."""
     states = as_ensemble(states)
     x, p, static, dt_arr, t0_arr = _prepare(params, states, ("gamma_n",), steps, dt, record_every, None,
                                             integrator, guards, False, t0)
     mask = jnp.asarray(average_mask(record_times(steps, dt, record_every, t0), average_from, dt), states.theta.dtype)
-    value, _, _, fault = jax.device_get(
-        _objective_batch(x, p, states, dt_arr, t0_arr, mask, mode="reverse", with_gradient=False, **static))
+    (value, _, _, fault, _), _ = _until_fits(
+        lambda nb: _objective_batch(x, p, states, nb, dt_arr, t0_arr, mask, mode="reverse", with_gradient=False,
+                                    **static), neighbor_list_for(p, states, pairs, skin), p, states)
     return np.asarray(value, np.float64), _status(fault)
 
 
 def kinetic_energy_series(params: Params, states: State, *, steps: int, dt: float, record_every: int,
-                          integrator: str = "verlet", t0: float = 0.0, guards: bool = True):
+                          integrator: str = "verlet", t0: float = 0.0, guards: bool = True, pairs: str = "auto",
+                          skin: float = DEFAULT_SKIN):
     """Each replica's recorded KE series (K, steps / record_every + 1) [m g d] without derivatives, and the status.
 
     The objective of any averaging window is a mean of these columns, so one run at p + h and one at p - h
@@ -382,8 +444,9 @@ def kinetic_energy_series(params: Params, states: State, *, steps: int, dt: floa
     x, p, static, dt_arr, t0_arr = _prepare(params, states, ("gamma_n",), steps, dt, record_every, None,
                                             integrator, guards, False, t0)
     mask = jnp.ones(steps // record_every + 1, states.theta.dtype)
-    _, _, ke, fault = jax.device_get(
-        _objective_batch(x, p, states, dt_arr, t0_arr, mask, mode="reverse", with_gradient=False, **static))
+    (_, _, ke, fault, _), _ = _until_fits(
+        lambda nb: _objective_batch(x, p, states, nb, dt_arr, t0_arr, mask, mode="reverse", with_gradient=False,
+                                    **static), neighbor_list_for(p, states, pairs, skin), p, states)
     return np.asarray(ke, np.float64), _status(fault)
 
 
@@ -406,15 +469,17 @@ def finite_difference(params: Params, states: State, name: str, h: float, **run)
 
 def kinetic_energy_jacobian(params: Params, states: State, wrt=DEFAULT_WRT, *, steps: int, dt: float,
                             record_every: int, integrator: str = "verlet", window: float | None = None,
-                            t0: float = 0.0, guards: bool = True):
+                            t0: float = 0.0, guards: bool = True, pairs: str = "auto", skin: float = DEFAULT_SKIN):
     """Each replica's KE series (K, T) and its forward-mode Jacobian dKE(t_k)/dp (K, T, len(wrt)), with status.
 
     One forward pass gives the derivative of the average over *every* horizon: the derivative of the mean of
     KE over t_k <= T is the running mean of the Jacobian (what experiments/gradient_horizon.py uses).  With
     ``window`` the tangents are reset at every window start (the truncated estimator of the module docstring).
+    ``pairs``, ``skin``: as for :func:`sensitivity`.
     """
     states = as_ensemble(states)
     x, p, static, dt_arr, t0_arr = _prepare(params, states, wrt, steps, dt, record_every, window, integrator,
                                             guards, False, t0)
-    ke, jac, fault = jax.device_get(_series_jacobian_batch(x, p, states, dt_arr, t0_arr, **static))
+    (ke, jac, fault, _), _ = _until_fits(lambda nb: _series_jacobian_batch(x, p, states, nb, dt_arr, t0_arr, **static),
+                                         neighbor_list_for(p, states, pairs, skin), p, states)
     return np.asarray(ke, np.float64), np.asarray(jac, np.float64), _status(fault)

@@ -56,6 +56,21 @@ def test_forward_mode_matches_reverse_mode(short):
         assert forward.gradient[name] == pytest.approx(reverse.gradient[name], rel=1e-10, abs=0), name
 
 
+def test_neighbor_list_gives_the_all_pairs_derivative_and_regrows_after_an_overflow(short):
+    """pairs="neighbor" (what "auto" takes from 64 disks on): the list's integer indices carry no derivative and
+    its rebuilds only select the pairs evaluated, so objective and gradient equal the all-pairs ones to round-off.
+    A skin thinner than one step's motion (1e-3 d against ~1e-3 d per step) overflows the list: it is regrown
+    with a wider skin and the run redone, never dropping pairs."""
+    params, states, reverse = short
+    assert reverse.options["pairs"] == "all"                          # "auto" below 64 disks
+    listed = sensitivity(params, states, WRT_ALL, mode="reverse", pairs="neighbor", skin=1e-3, **RUN)
+    assert listed.status == "complete" and listed.options["pairs"] == "neighbor"
+    assert listed.options["skin"] > 4e-3                              # regrown after the overflow
+    assert listed.objective == pytest.approx(reverse.objective, rel=1e-12)
+    for name in WRT_ALL:
+        assert listed.gradient[name] == pytest.approx(reverse.gradient[name], rel=1e-9), name
+
+
 def test_objective_is_the_mean_of_a_run_file_kinetic_energy(short):
     """contract.md: J = mean of run's kinetic_energy over time >= average_from (same state, options)."""
     params, states, reverse = short

@@ -98,8 +98,11 @@ def prepare(args):
     states = ensemble_states(params, n, replicas, seed=args.seed, speed=args.speed, zero_momentum=args.zero_momentum,
                              dtype=dtype, max_area_fraction=FORCED_AREA_FRACTION if args.force else MAX_AREA_FRACTION)
     options = dict(wrt=wrt, steps=steps, dt=dt, record_every=record_every, average_from=average_from,
-                   integrator=args.integrator, mode=args.mode, window=window)
+                   integrator=args.integrator, mode=args.mode, window=window, pairs=args.pairs)
     attrs = run_attrs(args)
+    from sphere_md.simulation import resolve_pairs
+
+    attrs["pairs"] = resolve_pairs(args.pairs, n)   # the choice made (auto: the list from 64 disks)
     attrs.update(kind="sensitivity", n=n, latitude=latitude, replicas=replicas,
                  band_width=2 * radius * math.radians(latitude), window="none" if window is None else window)
     return params, states, options, attrs
