@@ -15,6 +15,8 @@ import math
 import warnings
 from numbers import Integral, Real
 
+import numpy as np
+
 from sphere_md.params import ABLATIONS, CONTACT_LAWS, Params
 
 
@@ -118,15 +120,34 @@ def validate_run_options(steps, dt, record_every, n=None, speed=None):
     return steps, dt, record_every
 
 
-def check_time_step(params: Params, dt: float, force: bool = False):
-    """Accuracy check dt <= t_c / 10 (t_c the shortest contact time); t_c / 50 is advised."""
-    from sphere_md.params import contact_time
+def check_time_step(params: Params, dt: float, force: bool = False, mass=None):
+    """Accuracy check dt <= t_c / 10 (t_c the shortest contact time); t_c / 50 is advised.
 
-    t_c = float(contact_time(params))
+    ``mass``: per-disk masses (polydisperse disks), else all 1.  The contact time shortens as the mass falls: a
+    pair (m_i, m_j) has the reduced mass m_e / 2 with m_e = 2 m_i m_j / (m_i + m_j) and a dashpot m_e gamma_n,
+    so omega0^2 = 2 K_n / m_e, beta = gamma_n, and t_c = pair_contact_time(params, m_e); a disk of mass m on a
+    wall has omega0^2 = K_n / m and beta = gamma_w / 2.  The shortest are the pair of the two lightest disks
+    (the smallest pair effective mass) and the lightest disk on a wall.  With every m = 1 this is
+    contact_time(params).  Returns t_c; InputError (or, forced, a warning) above the limit.
+    """
+    from sphere_md.params import _damped_oscillator_time, contact_time, pair_contact_time, wall_damping
+
+    detail = ""
+    if mass is None:
+        t_c = float(contact_time(params))
+    else:
+        m = np.sort(np.asarray(mass, np.float64).reshape(-1))
+        m_pair = float(2 * m[0] * m[1] / (m[0] + m[1])) if m.size > 1 else float(m[0])
+        t_pair = float(pair_contact_time(params, m_pair))
+        t_wall = float(_damped_oscillator_time(params.k_n / float(m[0]), wall_damping(params) / 2.0))
+        t_c = min(t_pair, t_wall)
+        detail = (f" of the lightest disks (smallest pair effective mass m_e = {m_pair:.3g}, smallest mass "
+                  f"{m[0]:.3g}")
     if dt > t_c / 10:
-        message = (f"dt = {dt:g} is above t_c / 10 = {t_c / 10:.3g} for the contact time t_c = {t_c:.3g} "
-                   f"(k_n = {float(params.k_n):g}, gamma_n = {float(params.gamma_n):g}); use dt <= {t_c / 50:.2g} "
-                   "(t_c / 50), or --force")
+        opening = f"{detail};" if detail else " ("
+        message = (f"dt = {dt:g} is above t_c / 10 = {t_c / 10:.3g} for the contact time t_c = {t_c:.3g}{opening}"
+                   f"{' ' if detail else ''}k_n = {float(params.k_n):g}, gamma_n = {float(params.gamma_n):g}); "
+                   f"use dt <= {t_c / 50:.2g} (t_c / 50), or --force")
         if not force:
             raise InputError(message)
         warnings.warn(message + " (forced)", stacklevel=2)

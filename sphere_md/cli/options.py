@@ -50,7 +50,9 @@ def add_model_options(parser: argparse.ArgumentParser, geometry: bool = True, n:
                    help="restitution of a head-on impact on a parallel (0.75)")
     g.add_argument("--gravity", type=_float, default=MODEL_DEFAULTS["gravity"], help="g along -z (1)")
     g.add_argument("--flat", action="store_true", help="the R -> infinity limit: a periodic flat strip, same width")
-    g.add_argument("--integrator", default="verlet", help="verlet (geodesic velocity Verlet, default) or gear")
+    g.add_argument("--integrator", default="verlet",
+                   help="verlet (geodesic velocity Verlet, default), verlet-half (dashpots at the half-step "
+                        "velocity, as LAMMPS fix nve) or gear")
     g.add_argument("--clamp-normal", action="store_true", help="clamp the normal force at zero (no dashpot pull)")
     g.add_argument("--contact-law", choices=CONTACT_LAWS, default="linear",
                    help="linear spring (the paper's simplified Hertz, default) or hertz (K_n delta^1.5)")
@@ -141,38 +143,6 @@ def bidisperse_diameters_for(values, n: int, seed: int):
 
     rng = np.random.default_rng(np.random.SeedSequence(seed).spawn(1)[0])
     return bidisperse_diameters(n, *values, rng)
-
-
-def check_time_step_for_masses(params: Params, dt: float, mass, force: bool = False) -> float:
-    """dt <= t_c / 10 with per-disk masses (the polydisperse case of validation.check_time_step).
-
-    The contact time shortens as the mass falls: a pair (m_i, m_j) has the reduced mass m_e / 2 with
-    m_e = 2 m_i m_j / (m_i + m_j) and a dashpot m_e gamma_n, so omega0^2 = 2 K_n / m_e, beta = gamma_n, and
-    t_c = pair_contact_time(params, m_e); a disk of mass m on a wall has omega0^2 = K_n / m and beta = gamma_w / 2.
-    The shortest are the pair of the two lightest disks (the smallest pair effective mass) and the lightest
-    disk on a wall; t_c is the smaller of the two.  With every m = 1 this is validation.check_time_step.
-    Returns t_c; InputError (or, forced, a warning) above the limit.
-    """
-    import warnings
-
-    import numpy as np
-
-    from sphere_md.params import _damped_oscillator_time, pair_contact_time, wall_damping
-
-    m = np.sort(np.asarray(mass, np.float64).reshape(-1))
-    m_pair = float(2 * m[0] * m[1] / (m[0] + m[1])) if m.size > 1 else float(m[0])
-    t_pair = float(pair_contact_time(params, m_pair))
-    t_wall = float(_damped_oscillator_time(params.k_n / float(m[0]), wall_damping(params) / 2.0))
-    t_c = min(t_pair, t_wall)
-    if dt > t_c / 10:
-        message = (f"dt = {dt:g} is above t_c / 10 = {t_c / 10:.3g} for the contact time t_c = {t_c:.3g} of the "
-                   f"lightest disks (smallest pair effective mass m_e = {m_pair:.3g}, smallest mass {m[0]:.3g}; "
-                   f"k_n = {float(params.k_n):g}, gamma_n = {float(params.gamma_n):g}); use dt <= {t_c / 50:.2g} "
-                   "(t_c / 50), or --force")
-        if not force:
-            raise InputError(message)
-        warnings.warn(message + " (forced)", stacklevel=2)
-    return t_c
 
 
 def resolve_latitude(args, radius: float) -> float:

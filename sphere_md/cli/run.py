@@ -22,7 +22,6 @@ from sphere_md.cli.options import (
     add_model_options,
     add_run_options,
     bidisperse_diameters_for,
-    check_time_step_for_masses,
     format_bidisperse,
     params_from_args,
     parse_bidisperse,
@@ -197,7 +196,7 @@ def _new_run(args):
     from sphere_md.initial import FORCED_AREA_FRACTION, MAX_AREA_FRACTION, random_state
     from sphere_md.integrators import available
     from sphere_md.simulation import resolve_pairs
-    from sphere_md.validation import check_packing, validate_all, validate_params, validate_run_options
+    from sphere_md.validation import check_packing, check_time_step, validate_all, validate_params, validate_run_options
 
     if args.out is None:
         raise InputError("--out is required (the output file, e.g. --out run.nc), unless --resume is given")
@@ -233,7 +232,7 @@ def _new_run(args):
                                                record_every=args.record_every, speed=args.speed, force=args.force)
     else:  # validate_all with the actual masses (contact time) and diameters (area fraction)
         steps, dt, record_every = validate_run_options(args.steps, args.dt, args.record_every, n, args.speed)
-        check_time_step_for_masses(params, dt, masses, args.force)
+        check_time_step(params, dt, args.force, mass=masses)
         check_packing(params, n, args.force, diameter=diameters)
     every = default_checkpoint_every(steps, record_every) if args.checkpoint_every is None else \
         check_int("--checkpoint-every", args.checkpoint_every, 1)
