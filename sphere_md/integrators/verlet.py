@@ -138,6 +138,21 @@ def init(state: State, params: Params, t=0.0, neighbors=None) -> VerletCarry:
                        inter.injected_power, state.active, state.diameter, state.mass, spin)
 
 
+def _drift(carry: VerletCarry, v_half, params: Params, dt, omega_half=None):
+    """(positions, v_half, a_old) after the drift: straight on the strip (x periodic); on the sphere the
+    geodesic, the coordinate drift of the no-connection ablation, or with spin the rotation about J."""
+    if params.flat:
+        period = 2 * jnp.pi * params.radius
+        pos = carry.pos + dt * v_half
+        return pos.at[..., 0].set(jnp.mod(pos[..., 0], period)), v_half, carry.accel
+    if omega_half is not None:
+        return rotation.spin_drift(carry.pos, v_half, carry.accel, omega_half, carry.mass, carry.diameter,
+                                   params.radius, dt)
+    if params.ablation == "no-connection":
+        return coordinate_drift(carry.pos, v_half, carry.accel, params.radius, dt)
+    return geodesic_drift(carry.pos, v_half, carry.accel, params.radius, dt)
+
+
 def step(carry: VerletCarry, params: Params, t, dt, neighbors=None, second_order_velocity: bool = True):
     """One kick-drift-kick step t -> t + dt (module docstring).
 
@@ -149,15 +164,7 @@ def step(carry: VerletCarry, params: Params, t, dt, neighbors=None, second_order
     if params.spin:
         return _step_spin(carry, params, t, dt, neighbors, second_order_velocity)
     v_half = carry.vel + 0.5 * dt * carry.accel
-    if params.flat:
-        period = 2 * jnp.pi * params.radius
-        pos = carry.pos + dt * v_half
-        pos = pos.at[..., 0].set(jnp.mod(pos[..., 0], period))
-        accel_old = carry.accel
-    elif params.ablation == "no-connection":
-        pos, v_half, accel_old = coordinate_drift(carry.pos, v_half, carry.accel, params.radius, dt)
-    else:
-        pos, v_half, accel_old = geodesic_drift(carry.pos, v_half, carry.accel, params.radius, dt)
+    pos, v_half, accel_old = _drift(carry, v_half, params, dt)
     v_pred = v_half + 0.5 * dt * accel_old if second_order_velocity else v_half
     inter = _evaluate(pos, v_pred, carry, params, t + dt, neighbors)
     accel = inter.force / carry.mass[..., None]
@@ -178,14 +185,7 @@ def _step_spin(carry: VerletCarry, params: Params, t, dt, neighbors, second_orde
     inertia = rotation.moment_of_inertia(carry.mass, carry.diameter)
     v_half = carry.vel + 0.5 * dt * carry.accel
     omega_half = spin.omega + 0.5 * dt * spin.alpha
-    if params.flat:
-        period = 2 * jnp.pi * params.radius
-        pos = carry.pos + dt * v_half
-        pos = pos.at[..., 0].set(jnp.mod(pos[..., 0], period))
-        accel_old = carry.accel
-    else:
-        pos, v_half, accel_old = rotation.spin_drift(carry.pos, v_half, carry.accel, omega_half, carry.mass,
-                                                     carry.diameter, params.radius, dt)
+    pos, v_half, accel_old = _drift(carry, v_half, params, dt, omega_half)
     v_pred = v_half + 0.5 * dt * accel_old if second_order_velocity else v_half
     omega_pred = omega_half + 0.5 * dt * spin.alpha if second_order_velocity else omega_half
     history = _history_for(spin.history, neighbors, carry.pos.shape[0])
