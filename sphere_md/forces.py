@@ -103,7 +103,7 @@ def contact_pair_terms(pos_i, pos_j, vel_i, vel_j, diam_i, diam_j, mass_i, mass_
 
 
 def contact_pair_forces(pos_i, pos_j, vel_i, vel_j, diam_i, diam_j, mass_i, mass_j, pair_mask, params: Params,
-                        frames_i=None, frames_j=None):
+                        frames_i=None, frames_j=None, spin=None):
     """The disk-disk law evaluated once per unordered pair (i, j), for both disks (the half-list pair loop).
 
     The same law as :func:`contact_pair_terms` (module docstring), with one geometry evaluation for the pair:
@@ -116,8 +116,14 @@ def contact_pair_forces(pos_i, pos_j, vel_i, vel_j, diam_i, diam_j, mass_i, mass
     Returns (force_i (..., 3), force_j (..., 3), pair_power (...), elastic_energy (...) (once per pair),
     touching (...), overlap_ratio (...)) [m g, m g^(3/2) d^(1/2), m g d].  The frame-difference ablation is
     not symmetric between the two ends, so it is evaluated from each end with :func:`contact_pair_terms`.
+
+    ``spin`` = (omega_i, omega_j, v_half_i, v_half_j, omega_half_i, omega_half_j, xi_old, dt) for disk spin and
+    the Cundall-Strack spring (:mod:`sphere_md.rotation`): the spins at the force evaluation, the half-step
+    velocities and spins (for the spring's increment), the springs before the step.  The slip then includes
+    the spins, the energy the springs', and three outputs follow: torque (the same on both disks), xi after
+    the step, spring energy removed by resets.
     """
-    if params.ablation == "frame-difference" and not params.flat:
+    if params.ablation == "frame-difference" and not params.flat and spin is None:
         force_i, power_i, energy, touching, ratio = contact_pair_terms(
             pos_i, pos_j, vel_i, vel_j, diam_i, diam_j, mass_i, mass_j, pair_mask, params, frames_i, frames_j)
         force_j, power_j, *_ = contact_pair_terms(
@@ -130,46 +136,31 @@ def contact_pair_forces(pos_i, pos_j, vel_i, vel_j, diam_i, diam_j, mass_i, mass
     touching = pair_mask & (overlap > 0)
     s_dot = -jnp.sum(vel_i * t_ij, -1) - jnp.sum(vel_j * t_ji, -1)
     v_s = jnp.sum((vel_i - vel_j) * b, -1)
-    elastic, energy, normal, shear = _normal_and_shear(overlap, touching, s_dot, v_s, m_e, params)
-    shear_force = shear[..., None] * b
-    force_i = -normal[..., None] * t_ij + shear_force
-    force_j = -normal[..., None] * t_ji - shear_force
-    pair_power = (normal - elastic) * s_dot + shear * v_s
-    return force_i, force_j, pair_power, energy, touching, jnp.where(touching, overlap / d_ij, 0.0)
+    ratio = jnp.where(touching, overlap / d_ij, 0.0)
+    if spin is None:
+        elastic, energy, normal, shear = _normal_and_shear(overlap, touching, s_dot, v_s, m_e, params)
+        shear_power = shear * v_s
+        extra = ()
+    else:
+        from sphere_md.rotation import lever_arm, tangential_force
 
-
-def contact_pair_forces_spin(pos_i, pos_j, vel_i, vel_j, diam_i, diam_j, mass_i, mass_j, pair_mask,
-                             params: Params, spin):
-    """:func:`contact_pair_forces` with disk spin and the Cundall-Strack spring (:mod:`sphere_md.rotation`).
-
-    ``spin`` = (omega_i, omega_j, v_half_i, v_half_j, omega_half_i, omega_half_j, xi_old, dt): the spins at the
-    force evaluation, the half-step velocities and spins (for the spring's increment), the springs before
-    the step.  Returns (force_i, force_j, pair_power, elastic + spring energy, touching, overlap ratio,
-    torque (the same on both disks), xi after the step, spring energy removed by resets).
-    """
-    from sphere_md.rotation import lever_arm, tangential_force
-
-    omega_i, omega_j, v_half_i, v_half_j, omega_half_i, omega_half_j, xi_old, dt = spin
-    s, t_ij, t_ji, b = pair_geometry(pos_i, pos_j, params.radius, params.flat)
-    d_ij = 0.5 * (diam_i + diam_j)
-    m_e = 2.0 * mass_i * mass_j / (mass_i + mass_j)
-    overlap = d_ij - s
-    touching = pair_mask & (overlap > 0)
-    arm = lever_arm(s, params.radius, params.flat)
-    s_dot = -jnp.sum(vel_i * t_ij, -1) - jnp.sum(vel_j * t_ji, -1)
-    v_s = jnp.sum((vel_i - vel_j) * b, -1) + arm * (omega_i + omega_j)
-    v_s_half = jnp.sum((v_half_i - v_half_j) * b, -1) + arm * (omega_half_i + omega_half_j)
-    elastic, energy, normal, _ = _normal_and_shear(overlap, touching, s_dot, v_s, m_e, params)
-    # A spring exists while in contact and for the evaluation at which its contact opens (then reset, its energy
-    # removed); pairs that were not touching have none (xi_old = 0 stays 0).
-    xi_half = jnp.where(touching | (xi_old != 0), xi_old + dt * v_s_half, 0.0)
-    shear, xi, shear_power, spring_energy, removed = tangential_force(v_s, xi_half, normal, m_e, touching, params)
+        omega_i, omega_j, v_half_i, v_half_j, omega_half_i, omega_half_j, xi_old, dt = spin
+        arm = lever_arm(s, params.radius, params.flat)
+        v_s = v_s + arm * (omega_i + omega_j)
+        v_s_half = jnp.sum((v_half_i - v_half_j) * b, -1) + arm * (omega_half_i + omega_half_j)
+        elastic, energy, normal, _ = _normal_and_shear(overlap, touching, s_dot, v_s, m_e, params)
+        # A spring exists while in contact and for the evaluation at which its contact opens (then reset, its
+        # energy removed); pairs that were not touching have none (xi_old = 0 stays 0).
+        xi_half = jnp.where(touching | (xi_old != 0), xi_old + dt * v_s_half, 0.0)
+        shear, xi, shear_power, spring_energy, removed = tangential_force(v_s, xi_half, normal, m_e, touching,
+                                                                          params)
+        energy = energy + spring_energy
+        extra = (arm * shear, xi, removed)
     shear_force = shear[..., None] * b
     force_i = -normal[..., None] * t_ij + shear_force
     force_j = -normal[..., None] * t_ji - shear_force
     pair_power = (normal - elastic) * s_dot + shear_power
-    return (force_i, force_j, pair_power, energy + spring_energy, touching,
-            jnp.where(touching, overlap / d_ij, 0.0), arm * shear, xi, removed)
+    return (force_i, force_j, pair_power, energy, touching, ratio) + extra
 
 
 def _normal_and_shear(overlap, touching, s_dot, v_s, m_e, params: Params):

@@ -68,7 +68,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from sphere_md._pytree import dataclass, static_field
-from sphere_md.forces import _deepest, contact_pair_forces, contact_pair_forces_spin
+from sphere_md.forces import _deepest, contact_pair_forces
 from sphere_md.params import Params, theta_bounds
 from sphere_md.space import angles_of
 
@@ -504,15 +504,12 @@ def neighbor_pairs(pos, vel, active, diameter, mass, params: Params, idx, frames
     if frames is not None:
         fi = (frames[0][i], frames[1][i])
         fj = (frames[0][j], frames[1][j])
-    if spin is None:
-        terms = contact_pair_forces(pos[i], pos[j], vel[i], vel[j], diameter[i], diameter[j], mass[i], mass[j],
-                                    pair_mask, params, fi, fj)
-    else:
+    spin_pairs = None
+    if spin is not None:
         omega, v_half, omega_half, xi, dt = spin
-        terms = contact_pair_forces_spin(pos[i], pos[j], vel[i], vel[j], diameter[i], diameter[j], mass[i],
-                                         mass[j], pair_mask, params,
-                                         (omega[i], omega[j], v_half[i], v_half[j], omega_half[i], omega_half[j],
-                                          xi, dt))
+        spin_pairs = (omega[i], omega[j], v_half[i], v_half[j], omega_half[i], omega_half[j], xi, dt)
+    terms = contact_pair_forces(pos[i], pos[j], vel[i], vel[j], diameter[i], diameter[j], mass[i], mass[j],
+                                pair_mask, params, fi, fj, spin_pairs)
     # Materialise the pair terms once: otherwise XLA fuses the whole pair chain (gathers, geometry, law) into
     # each of the reductions below and recomputes it for every one that a caller keeps.
     terms = jax.lax.optimization_barrier(terms)
