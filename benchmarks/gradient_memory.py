@@ -72,6 +72,11 @@ def main(argv=None):
     ap.add_argument("--no-naive", action="store_true", help="skip compiling the no-remat gradient")
     ap.add_argument("--repeats", type=int, default=1)
     ap.add_argument("--memory-only", action="store_true", help="compile and report memory, do not run")
+    ap.add_argument("--mode", choices=("reverse", "forward"), default="reverse",
+                    help="derivative mode of the gradient program (forward: jax.jacfwd, one tangent per parameter)")
+    ap.add_argument("--pair-backward", choices=("autodiff", "blocked"), default="blocked",
+                    help="Params.pair_backward of the all-pairs programs: blocked (sphere_md.pair_gradient, what "
+                         "sensitivity() uses in reverse mode) or autodiff (JAX's own transpose)")
     ap.add_argument("--json", default=None)
     args = ap.parse_args(argv)
     loops = [p.strip() for p in args.pairs.split(",") if p.strip()]
@@ -79,7 +84,7 @@ def main(argv=None):
         ap.error("--pairs takes all and/or neighbor")
 
     dtype = jnp.float64 if args.dtype == "float64" else jnp.float32
-    params = Params(radius=10.0)
+    params = Params(radius=10.0, pair_backward=args.pair_backward)
     states = ensemble_states(params, args.n, 1, seed=0, dtype=dtype)
     wrt = ("gamma_n", "gamma_s", "k_n")
     mask = jnp.asarray(average_mask(record_times(args.steps, args.dt, args.record_every), 0.0, args.dt), dtype)
@@ -100,7 +105,7 @@ def main(argv=None):
     def program(nbrs, with_gradient, remat):
         x, p, static, dt, t0 = prepared(remat)
         call = (x, p, states, nbrs, dt, t0, mask)
-        kw = dict(mode="reverse", with_gradient=with_gradient, **static)
+        kw = dict(mode=args.mode, with_gradient=with_gradient, **static)
         started = time.perf_counter()
         compiled = _objective_batch.lower(*call, **kw).compile()
         return compiled, call, time.perf_counter() - started

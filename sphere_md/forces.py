@@ -271,7 +271,11 @@ def interactions(pos, vel, active, diameter, mass, params: Params, t, neighbors=
     if spin is not None and neighbors is None:
         raise ValueError("the model with spin keeps its tangential springs per neighbor-list pair: pass neighbors")
     frames = frame_of(pos) if (params.ablation == "frame-difference" and not params.flat) else None
-    if neighbors is None:
+    if neighbors is None and params.pair_backward == "blocked" and frames is None:
+        from sphere_md.pair_gradient import all_pairs_blocked_backward  # builds on this module
+
+        pair_loop = all_pairs_blocked_backward(pos, vel, active, diameter, mass, params)
+    elif neighbors is None:
         pair_loop = all_pairs(pos, vel, active, diameter, mass, params, frames)
     else:
         from sphere_md.neighbors import neighbor_pairs  # import here: neighbors builds on this module

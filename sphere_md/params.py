@@ -18,6 +18,7 @@ from sphere_md._pytree import dataclass, static_field
 
 CONTACT_LAWS = ("linear", "hertz")
 ABLATIONS = ("none", "no-connection", "frame-difference")
+PAIR_BACKWARDS = ("autodiff", "blocked")
 
 
 @dataclass
@@ -45,6 +46,10 @@ class Params:
       contact_law   "linear" (the paper's simplified Hertz, force K_n delta) or "hertz" (K_n delta^(3/2))
       ablation      "none", or one of the two classic mistakes of physics.md section 3 (science only)
       spin          disk spin and tangential contact history (sphere_md.rotation): off = the paper's model
+      pair_backward how reverse mode differentiates the all-pairs loop: "autodiff" (JAX's own transpose; it
+                    keeps every (N, N) intermediate of a step, and forward mode works) or "blocked"
+                    (sphere_md.pair_gradient: a custom VJP that recomputes the law in row blocks, O(N^2 / blocks)
+                    memory; reverse mode only).  Forces and trajectories are the same either way.
     """
 
     radius: jnp.ndarray = 10.0
@@ -64,6 +69,7 @@ class Params:
     contact_law: str = static_field(default="linear")
     ablation: str = static_field(default="none")
     spin: bool = static_field(default=False)
+    pair_backward: str = static_field(default="autodiff")
 
     def replace(self, **changes) -> Params:
         import dataclasses

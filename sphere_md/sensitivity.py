@@ -82,7 +82,7 @@ import numpy as np
 from sphere_md import neighbors as nl
 from sphere_md.initial import random_state
 from sphere_md.observables import kinetic_energy
-from sphere_md.params import LEAF_NAMES, Params
+from sphere_md.params import LEAF_NAMES, PAIR_BACKWARDS, Params
 from sphere_md.simulation import DEFAULT_SKIN, FAULTS, initial_carry, resolve_pairs, scan_records
 from sphere_md.space import to_embedded
 from sphere_md.state import State
@@ -192,6 +192,10 @@ def _objective_batch(x, params, states, nbrs, dt, t0, mask, *, mode, with_gradie
     """Per replica: objective (K,), gradient (K, len(wrt)) (zeros without ``with_gradient``), KE series, faults,
     final neighbor lists (``nbrs``: None for all pairs, or lists with a leading replica axis)."""
 
+    if mode == "forward":
+        # jvp is not defined for the custom VJP of the blocked all-pairs backward (sphere_md.pair_gradient)
+        params = params.replace(pair_backward="autodiff")
+
     def one(state, nb):
         def objective(x_):
             ke, fault, final = _ke_series(x_, params, state, nb, dt, t0, **static)
@@ -213,6 +217,7 @@ def _objective_batch(x, params, states, nbrs, dt, t0, mask, *, mode, with_gradie
 @functools.partial(jax.jit, static_argnames=_STATIC)
 def _series_jacobian_batch(x, params, states, nbrs, dt, t0, **static):
     """Per replica: KE series (K, T), its forward-mode Jacobian d KE(t_k) / d x (K, T, len(wrt)), faults, lists."""
+    params = params.replace(pair_backward="autodiff")  # forward mode: JAX's own derivative of the pair loop
 
     def one(state, nb):
         def with_value(x_):
@@ -359,7 +364,7 @@ def sensitivity(params: Params, state_or_states=None, wrt=DEFAULT_WRT, *, steps:
                 mode: str = "reverse", window: float | None = None, n: int | None = None, replicas: int = 1,
                 seed: int = 0, speed: float = 1.0, zero_momentum: bool = False, t0: float = 0.0,
                 guards: bool = True, remat: bool = True, dtype=None, pairs: str = "auto",
-                skin: float = DEFAULT_SKIN) -> SensitivityResult:
+                skin: float = DEFAULT_SKIN, pair_backward: str = "blocked") -> SensitivityResult:
     """Time-averaged kinetic energy J and its derivatives dJ/dp for p in ``wrt`` (see the module docstring).
 
     ``state_or_states``: a State, a State batched on a leading replica axis, or a list of States; if None,
@@ -374,9 +379,15 @@ def sensitivity(params: Params, state_or_states=None, wrt=DEFAULT_WRT, *, steps:
     ``result.options["pairs"]``).  The derivative is that of the same discrete map either way (the list's
     integer indices carry no derivative); with the list, a forward run (objective only) first sizes it, redone
     with a larger list after an overflow, and the derivative run is redone likewise if its list overflows.
+    ``pair_backward``: how reverse mode differentiates the all-pairs loop (:class:`sphere_md.params.Params`):
+    "blocked" (the row-blocked custom VJP of :mod:`sphere_md.pair_gradient`, ~3x less memory) or "autodiff";
+    forward mode and the neighbor list always use JAX's own derivative.  The values are the same either way.
     """
     if mode not in MODES:
         raise ValueError(f"mode must be one of {', '.join(MODES)}, got {mode!r}")
+    if pair_backward not in PAIR_BACKWARDS:
+        raise ValueError(f"pair_backward must be one of {', '.join(PAIR_BACKWARDS)}, got {pair_backward!r}")
+    params = params.replace(pair_backward=pair_backward)
     if state_or_states is None:
         if n is None:
             raise ValueError("give the initial states or the number of disks n")
@@ -403,7 +414,8 @@ def sensitivity(params: Params, state_or_states=None, wrt=DEFAULT_WRT, *, steps:
     options = dict(steps=steps, dt=dt, record_every=record_every, average_from=average_from,
                    integrator=integrator, mode=mode, window=window, replicas=int(value.shape[0]), t0=t0,
                    seed=seed if state_or_states is None else "none", remat=int(remat), guards=int(guards),
-                   pairs="all" if nbrs is None else "neighbor")
+                   pairs="all" if nbrs is None else "neighbor",
+                   pair_backward=pair_backward if (mode == "reverse" and nbrs is None) else "autodiff")
     if nbrs is not None:
         options["skin"] = float(np.max(np.asarray(nbrs.skin)))
     return SensitivityResult(

@@ -17,7 +17,7 @@ from numbers import Integral, Real
 
 import numpy as np
 
-from sphere_md.params import ABLATIONS, CONTACT_LAWS, Params
+from sphere_md.params import ABLATIONS, CONTACT_LAWS, PAIR_BACKWARDS, Params
 
 
 class InputError(ValueError):
@@ -86,6 +86,8 @@ def validate_params(params: Params) -> Params:
         raise InputError(f"contact_law must be one of {', '.join(CONTACT_LAWS)}, got {params.contact_law!r}")
     if params.ablation not in ABLATIONS:
         raise InputError(f"ablation must be one of {', '.join(ABLATIONS)}, got {params.ablation!r}")
+    if params.pair_backward not in PAIR_BACKWARDS:
+        raise InputError(f"pair_backward must be one of {', '.join(PAIR_BACKWARDS)}, got {params.pair_backward!r}")
     lat = math.radians(lat_deg)
     width = 2 * radius * lat
     if width < 1.0:

@@ -51,6 +51,8 @@ def test_reverse_mode_matches_central_differences(short):
 def test_forward_mode_matches_reverse_mode(short):
     params, states, reverse = short
     forward = sensitivity(params, states, WRT_FD, mode="forward", **RUN)
+    # reverse mode differentiates the all-pairs loop with the blocked custom VJP (sphere_md.pair_gradient)
+    assert reverse.options["pair_backward"] == "blocked" and forward.options["pair_backward"] == "autodiff"
     assert forward.objective == pytest.approx(reverse.objective, rel=1e-12)
     for name in WRT_FD:
         assert forward.gradient[name] == pytest.approx(reverse.gradient[name], rel=1e-10, abs=0), name
@@ -127,6 +129,8 @@ def test_no_nan_in_gradients_through_contacts_walls_and_the_coulomb_switch(short
 
     reverse = sensitivity(params, states, WRT_ALL, mode="reverse", **RUN)
     forward = sensitivity(params, states, WRT_FD, mode="forward", **RUN)
+    # reverse mode differentiates the all-pairs loop with the blocked custom VJP (sphere_md.pair_gradient)
+    assert reverse.options["pair_backward"] == "blocked" and forward.options["pair_backward"] == "autodiff"
     assert reverse.status == "complete"
     for name in WRT_ALL:
         assert np.isfinite(reverse.gradient[name]), name

@@ -1,7 +1,8 @@
 """``sphere-md sensitivity``: the time-averaged kinetic energy and its derivatives (contract.md, issue 6).
 
     sphere-md sensitivity --out SENS.nc --wrt gamma_n,gamma_s,k_n [--average-from T] [--replicas K]
-                          [--mode reverse|forward] [--window TAU] [model options] [run options]
+                          [--mode reverse|forward] [--pair-backward blocked|autodiff] [--window TAU]
+                          [model options] [run options]
 
 The objective is the mean of the recorded kinetic energy over ``time >= T`` (exactly the mean of a ``sphere-md
 run`` file's ``kinetic_energy`` there, same options and seed); its derivatives come from automatic
@@ -49,6 +50,10 @@ def add_parser(sub):
     g.add_argument("--mode", choices=("reverse", "forward"), default="reverse",
                    help="reverse (one backward pass for all parameters, nested remat; default) or forward "
                         "(one tangent per parameter, memory independent of the run length)")
+    g.add_argument("--pair-backward", choices=("blocked", "autodiff"), default="blocked",
+                   help="reverse mode's derivative of the all-pairs loop: blocked (a custom VJP recomputing the "
+                        "law in chunks of pairs, ~3x less memory; default) or autodiff (JAX's own); the same "
+                        "numbers either way")
     g.add_argument("--window", type=_float, default=None, metavar="TAU",
                    help="truncated backpropagation: cut the derivative's memory every TAU time units (a multiple "
                         "of --record-every * --dt); the estimator to use past the chaos horizon (docs/sensitivity.md)")
@@ -98,7 +103,8 @@ def prepare(args):
     states = ensemble_states(params, n, replicas, seed=args.seed, speed=args.speed, zero_momentum=args.zero_momentum,
                              dtype=dtype, max_area_fraction=FORCED_AREA_FRACTION if args.force else MAX_AREA_FRACTION)
     options = dict(wrt=wrt, steps=steps, dt=dt, record_every=record_every, average_from=average_from,
-                   integrator=args.integrator, mode=args.mode, window=window, pairs=args.pairs)
+                   integrator=args.integrator, mode=args.mode, window=window, pairs=args.pairs,
+                   pair_backward=args.pair_backward)
     attrs = run_attrs(args)
     from sphere_md.simulation import resolve_pairs
 

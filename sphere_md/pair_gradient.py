@@ -1,0 +1,110 @@
+"""A memory-lean reverse-mode derivative of the all-pairs loop (``Params(pair_backward="blocked")``).
+
+JAX's own transpose of :func:`sphere_md.forces.all_pairs` keeps every (N, N) and (N, N, 3) intermediate of
+the contact law (geometry, unit vectors, forces, masks) until the backward pass of that step: at N = 100 in
+float64 about 4.6 MiB per step, three times the whole forward run.  This module gives the same loop a
+``jax.custom_vjp``:
+
+  forward   exactly :func:`sphere_md.forces.all_pairs` (same values, bit for bit); it saves only its inputs
+            (positions, velocities, diameters, masses, Params: O(N));
+  backward  the pullback of the same law, recomputed in ``blocks`` row blocks of B = ceil(N / blocks) disks
+            (a ``lax.scan`` over blocks; block b holds the (B, N) rows i in b against every j), so at most
+            one block's residuals, (B, N), are alive at a time.  For block b the outputs are
+
+                F_i = sum_j F_ij (i in b),   P_b = -sum_{i in b, j} F_diss,ij . v_i,   U_b = (1/2) sum_{i in b, j} U_ij
+
+            and the cotangents of all inputs are accumulated over blocks: dL/dx = sum_b (dF_b/dx)^T g_F +
+            (dP_b/dx) g_P + (dU_b/dx) g_U.  Since F, P and U are sums over rows, this is the exact derivative
+            of the same function (only the summation order of the cotangents differs, round-off).
+
+The cost: the backward pass evaluates the law once more (the blocks' recomputation), about one extra forward
+pair loop per differentiated step; the memory of the pair loop's backward drops by ~``blocks``.
+benchmarks/gradient_memory.py measures both.
+
+Outputs without a derivative here: the contact count and the deepest pair's disk (integers), and the two
+diagnostics max_overlap_ratio and max_pair_power (the guard's threshold and the ablation monitor: a max over
+pairs, piecewise; the objective of :mod:`sphere_md.sensitivity` never depends on them).  Their cotangents are
+ignored, so a derivative of those two diagnostics through this loop is zero; use ``pair_backward="autodiff"``
+to differentiate them.  Forward mode (jvp, jacfwd) is not defined for a custom VJP: use "autodiff" there
+(:func:`sphere_md.sensitivity.sensitivity` does so for ``mode="forward"``).  The frame-difference ablation
+keeps JAX's transpose (its law is not the default one).
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from sphere_md.forces import all_pairs, contact_pair_forces
+from sphere_md.params import Params
+
+#: Row blocks of the backward pass (memory of the pair backward / blocks, one more law evaluation).
+DEFAULT_BLOCKS = 4
+
+
+def all_pairs_blocked_backward(pos, vel, active, diameter, mass, params: Params, blocks: int = DEFAULT_BLOCKS):
+    """:func:`sphere_md.forces.all_pairs` (same outputs) with the row-blocked reverse-mode derivative above."""
+    return _blocked(blocks, pos, vel, active, diameter, mass, params)
+
+
+@functools.partial(jax.custom_vjp, nondiff_argnums=(0,))
+def _blocked(blocks, pos, vel, active, diameter, mass, params):
+    return all_pairs(pos, vel, active, diameter, mass, params)
+
+
+def _forward(blocks, pos, vel, active, diameter, mass, params):
+    return all_pairs(pos, vel, active, diameter, mass, params), (pos, vel, active, diameter, mass, params)
+
+
+def _pair_chunks(n: int, blocks: int):
+    """The N (N - 1) / 2 unordered pairs i < j in row order, cut into ``blocks`` chunks of C pairs (static numpy
+    arrays (blocks, C); the last chunk is padded with the pair (0, 0), marked invalid)."""
+    first, second = np.triu_indices(n, 1)
+    count = first.size
+    size = max(1, math.ceil(count / blocks))
+    chunks = max(1, math.ceil(count / size))
+    pad = chunks * size - count
+    valid = np.concatenate([np.ones(count, bool), np.zeros(pad, bool)])
+    first = np.concatenate([first, np.zeros(pad, first.dtype)]).astype(np.int32)
+    second = np.concatenate([second, np.zeros(pad, second.dtype)]).astype(np.int32)
+    return first.reshape(chunks, size), second.reshape(chunks, size), valid.reshape(chunks, size)
+
+
+def _chunk_terms(pos_i, pos_j, vel_i, vel_j, diam_i, diam_j, mass_i, mass_j, pair_mask, params):
+    """(F_ij on i (C, 3), F_ji on j (C, 3), P_c, U_c) of one chunk of unordered pairs: the law once per pair
+    (:func:`sphere_md.forces.contact_pair_forces`), P_c = -sum of the pairs' dissipative power, U_c = sum of
+    their elastic energy (each pair once, as all_pairs' halved double sum)."""
+    force_i, force_j, pair_power, energy, _, _ = contact_pair_forces(
+        pos_i, pos_j, vel_i, vel_j, diam_i, diam_j, mass_i, mass_j, pair_mask, params)
+    return force_i, force_j, -jnp.sum(pair_power), jnp.sum(energy)
+
+
+def _backward(blocks, residuals, cotangents):
+    pos, vel, active, diameter, mass, params = residuals
+    g_force, g_dissipated, g_energy = cotangents[0], cotangents[1], cotangents[2]
+    n = pos.shape[0]
+    first, second, valid = _pair_chunks(n, blocks)
+
+    def one_chunk(total, chunk):
+        i, j, ok = chunk
+        pair_mask = ok & active[i] & active[j]
+        primals = (pos[i], pos[j], vel[i], vel[j], diameter[i], diameter[j], mass[i], mass[j], params)
+        _, pullback = jax.vjp(lambda *a: _chunk_terms(*a[:8], pair_mask, a[8]), *primals)
+        g_pi, g_pj, g_vi, g_vj, g_di, g_dj, g_mi, g_mj, g_params = pullback(
+            (g_force[i], g_force[j], g_dissipated, g_energy))
+        g_pos, g_vel, g_diameter, g_mass, g_total_params = total
+        return (g_pos.at[i].add(g_pi).at[j].add(g_pj), g_vel.at[i].add(g_vi).at[j].add(g_vj),
+                g_diameter.at[i].add(g_di).at[j].add(g_dj), g_mass.at[i].add(g_mi).at[j].add(g_mj),
+                jax.tree_util.tree_map(jnp.add, g_total_params, g_params)), None
+
+    zero = jax.tree_util.tree_map(jnp.zeros_like, (pos, vel, diameter, mass, params))
+    (g_pos, g_vel, g_diameter, g_mass, g_params), _ = jax.lax.scan(
+        one_chunk, zero, (jnp.asarray(first), jnp.asarray(second), jnp.asarray(valid)))
+    return g_pos, g_vel, None, g_diameter, g_mass, g_params
+
+
+_blocked.defvjp(_forward, _backward)
