@@ -167,15 +167,23 @@ def _embedded(state: State, params: Params):
 
 
 def _guard(carry: SimCarry, new: SimCarry, info, integrator_state_leaves):
-    """Fault code (0 = fine) and disk index of the step just taken."""
+    """Fault code (0 = fine) and disk index of the step just taken (the disk only matters when code > 0)."""
     inter = info.interactions
-    finite = jnp.all(jnp.stack([jnp.all(jnp.isfinite(x), axis=tuple(range(1, x.ndim)))
-                                for x in integrator_state_leaves]), axis=0)
+    # One pass over the per-disk leaves: x * 0 is 0 for a finite x and NaN for an infinite or NaN one, so the
+    # per-disk sum is 0 exactly when every component of that disk is finite.
+    poison = sum(jnp.sum(x * 0, axis=tuple(range(1, x.ndim))) for x in integrator_state_leaves)
+    finite = poison == 0
     deep = inter.max_overlap_ratio > 0.5
     outside = inter.min_wall_gap < 0.0
     code = jnp.where(~jnp.all(finite), 1, jnp.where(deep, 2, jnp.where(jnp.any(outside), 3, 0)))
-    disk = jnp.where(code == 1, jnp.argmin(finite), jnp.where(code == 2, inter.max_overlap_disk, jnp.argmax(outside)))
-    return code.astype(jnp.int32), disk.astype(jnp.int32)
+
+    def which_disk():
+        return jnp.where(code == 1, jnp.argmin(finite),
+                         jnp.where(code == 2, inter.max_overlap_disk, jnp.argmax(outside))).astype(jnp.int32)
+
+    # The searches over the disks run only at a fault (under vmap the cond becomes a select: both run).
+    disk = jax.lax.cond(code > 0, which_disk, lambda: jnp.zeros((), jnp.int32))
+    return code.astype(jnp.int32), disk
 
 
 def _per_disk_leaves(tree, n):
@@ -224,13 +232,14 @@ def scan_records(carry: SimCarry, params: Params, dt, t_start, *, integrator: st
                 fault_step=jnp.where(first, (c.step + 1).astype(jnp.int32), c.fault_step),
                 fault_disk=jnp.where(first, disk, c.fault_disk))
             frozen = new.fault > 0
-            # Keep the last good state once faulted (the record then shows it, the host cuts it off).
-            new = dataclasses.replace(
-                new,
-                integrator=jax.tree_util.tree_map(lambda a, b: jnp.where(frozen, a, b), c.integrator, new.integrator),
-                step=jnp.where(frozen, c.step, new.step),
-                dissipated=jax.tree_util.tree_map(lambda a, b: jnp.where(frozen, a, b), c.dissipated, new.dissipated),
-                injected=jax.tree_util.tree_map(lambda a, b: jnp.where(frozen, a, b), c.injected, new.injected))
+            # Keep the last good state once faulted (the record then shows it, the host cuts it off).  A cond,
+            # not an element-wise select: XLA's CPU backend would recompute each new leaf's whole producer
+            # chain (the kick, the forces' sum) inside the select; under vmap the cond becomes that select.
+            integ_state, step_count, dissipated, injected = jax.lax.cond(
+                frozen, lambda: (c.integrator, c.step, c.dissipated, c.injected),
+                lambda: (new.integrator, new.step, new.dissipated, new.injected))
+            new = dataclasses.replace(new, integrator=integ_state, step=step_count, dissipated=dissipated,
+                                      injected=injected)
         if nbrs is not None:
             # After the guard's freeze: a frozen step moved nothing, so it cannot flag the list.
             after = positions_of(integ, new.integrator, params)

@@ -18,7 +18,17 @@ moves Rb along the geodesic with initial tangent dR (the exp map).
 
 from __future__ import annotations
 
+import math
+
+import jax
 import jax.numpy as jnp
+
+# Cephes' rational approximation of atan(u) = u + u z P(z) / Q(z), z = u^2, on |u| <= 0.66 (atan.c, double
+# precision: relative error ~1e-16 there; in float32 it gives ~1.5 ulp like XLA's own atan2).
+_ATAN_P = (-8.750608600031904122785e-1, -1.615753718733365076637e1, -7.500855792314704667340e1,
+           -1.228866684490136173410e2, -6.485021904942025371773e1)
+_ATAN_Q = (2.485846490142306297962e1, 1.650270098316988542046e2, 4.328810604912902668951e2,
+           4.853903996359136964868e2, 1.945506571482613964425e2)
 
 
 def safe_norm(x, axis=-1):
@@ -26,6 +36,43 @@ def safe_norm(x, axis=-1):
     sq = jnp.sum(x * x, axis=axis)
     positive = sq > 0
     return jnp.where(positive, jnp.sqrt(jnp.where(positive, sq, 1.0)), 0.0)
+
+
+@jax.custom_jvp
+def arctan2(y, x):
+    """Four-quadrant arctangent of y / x [rad], in [-pi, pi], with arctan2(0, 0) = 0: jnp.arctan2's values.
+
+    Why not jnp.arctan2: XLA's CPU backend evaluates it with a scalar library call, ~30 ns an element, the
+    largest single cost of a step at N = 16 000 (pairs and walls).  This one is branch-free and vectorises
+    (~4 ns): t = min(|x|, |y|) / max(|x|, |y|) in [0, 1]; atan(t) from Cephes' rational approximation,
+    after atan(t) = pi/4 + atan((t - 1) / (t + 1)) for t > 0.66; then the octant and quadrant by
+    pi/2 - r (|y| > |x|), pi - r (x < 0) and the sign of y.  Accuracy: 1 ulp in float64, 1.6 ulp in float32
+    (measured against float64; XLA's: 1.4).  Differentiable (finite gradients everywhere, 0 at the origin).
+    """
+    ay, ax = jnp.abs(y), jnp.abs(x)
+    big, small = jnp.maximum(ay, ax), jnp.minimum(ay, ax)
+    t = small / jnp.where(big > 0, big, 1.0)
+    reduced = t > 0.66
+    u = jnp.where(reduced, (t - 1.0) / (t + 1.0), t)
+    z = u * u
+    p = (((_ATAN_P[0] * z + _ATAN_P[1]) * z + _ATAN_P[2]) * z + _ATAN_P[3]) * z + _ATAN_P[4]
+    q = ((((z + _ATAN_Q[0]) * z + _ATAN_Q[1]) * z + _ATAN_Q[2]) * z + _ATAN_Q[3]) * z + _ATAN_Q[4]
+    r = u + u * (z * p / q)
+    r = jnp.where(reduced, math.pi / 4 + r, r)
+    r = jnp.where(ay > ax, math.pi / 2 - r, r)
+    r = jnp.where(x < 0, math.pi - r, r)
+    return jnp.where(y < 0, -r, r)
+
+
+@arctan2.defjvp
+def _arctan2_jvp(primals, tangents):
+    """d atan2(y, x) = (x dy - y dx) / (x^2 + y^2) (0 at the origin): the analytic derivative, so that forward
+    and reverse mode do not differentiate the polynomial and its branches (several times the forward cost)."""
+    y, x = primals
+    dy, dx = tangents
+    r2 = x * x + y * y
+    positive = r2 > 0
+    return arctan2(y, x), jnp.where(positive, (x * dy - y * dx) / jnp.where(positive, r2, 1.0), 0.0)
 
 
 def _safe_divide(x, norm):
@@ -47,6 +94,8 @@ def spherical_frame(theta, phi):
 def angles_of(n):
     """(theta, phi) of a point n of the unit sphere (any norm: only its direction counts), phi in (-pi, pi]."""
     rho = jnp.hypot(n[..., 0], n[..., 1])
+    # jnp.arctan2 (correctly rounded in float64), not the faster arctan2 above: this is the chart conversion
+    # (records, rebuilds, the exp map), not per-step work, and nearby chart points keep every bit.
     return jnp.arctan2(rho, n[..., 2]), jnp.arctan2(n[..., 1], n[..., 0])
 
 
@@ -93,8 +142,11 @@ def chart_theta(pos, radius, flat: bool):
         theta = jnp.pi / 2 - pos[..., 1] / radius
         e_theta = jnp.broadcast_to(jnp.array([0.0, -1.0, 0.0], pos.dtype), pos.shape)
         return theta, e_theta
-    theta, _ = angles_of(pos)
-    e_theta, _ = frame_of(pos)
+    # angles_of and frame_of, fused for the unit normals of the embedding (rho = |(x, y)| = sin theta once)
+    rho = jnp.sqrt(pos[..., 0] * pos[..., 0] + pos[..., 1] * pos[..., 1])
+    theta = arctan2(rho, pos[..., 2])
+    z_over_rho = pos[..., 2] / jnp.where(rho > 0, rho, 1.0)
+    e_theta = jnp.stack([z_over_rho * pos[..., 0], z_over_rho * pos[..., 1], -rho], axis=-1)
     return theta, e_theta
 
 
@@ -121,6 +173,11 @@ def pair_geometry(pos_i, pos_j, radius, flat: bool):
               to t_ij at i *and* to t_ji at j (its own parallel transport along that geodesic)
     On the strip: minimum-image separation along the periodic x, t_ji = -t_ij, b = z x t_ij.
     All are finite with finite gradients for coincident points (s = 0, vectors 0).
+
+    Evaluated from the difference D = n_j - n_i (for unit normals): n_i x n_j = n_i x D, n_i . n_j = 1 - h
+    with h = |D|^2 / 2, and t_ij = b x n_i = (n_j - (n_i . n_j) n_i) / sin = (D + h n_i) / |n_i x D|,
+    t_ji = (h n_j - D) / |n_i x D|.  The same values as the cross products of n_i and n_j, with two cross
+    products fewer per pair and no cancellation (n_i x n_j of nearby points loses ~ -log2(s / R) bits).
     """
     if flat:
         period = 2 * jnp.pi * radius
@@ -131,13 +188,16 @@ def pair_geometry(pos_i, pos_j, radius, flat: bool):
         t_ij = _safe_divide(delta, s)
         b = jnp.stack([-t_ij[..., 1], t_ij[..., 0], jnp.zeros_like(dx)], axis=-1)
         return s, t_ij, -t_ij, b
-    cross = jnp.cross(pos_i, pos_j)
+    delta = pos_j - pos_i
+    cross = jnp.cross(pos_i, delta)
     sin_angle = safe_norm(cross)
-    cos_angle = jnp.sum(pos_i * pos_j, axis=-1)
-    s = radius * jnp.arctan2(sin_angle, cos_angle)
-    b = _safe_divide(cross, sin_angle)
-    t_ij = jnp.cross(b, pos_i)
-    t_ji = jnp.cross(pos_j, b)
+    h = 0.5 * jnp.sum(delta * delta, axis=-1)
+    s = radius * arctan2(sin_angle, 1.0 - h)
+    positive = sin_angle > 0
+    inv_sin = jnp.where(positive, 1.0 / jnp.where(positive, sin_angle, 1.0), 0.0)[..., None]
+    b = cross * inv_sin
+    t_ij = (delta + h[..., None] * pos_i) * inv_sin
+    t_ji = (h[..., None] * pos_j - delta) * inv_sin
     return s, t_ij, t_ji, b
 
 

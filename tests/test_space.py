@@ -289,3 +289,23 @@ def test_jax_md_pair_energy_matches_the_fused_kernel(radius, flat, law):
         # negative control: without the 1 / sin(theta) factor the force along e_phi would be wrong here
         naive = -grad[:, 1] / radius
         assert np.max(np.abs(naive - fused_force[:, 1])) > 1e-2 * scale
+
+
+def test_vectorised_arctan2_equals_numpy_and_has_the_analytic_derivative():
+    """space.arctan2 (the branch-free polynomial with a custom JVP): the values of arctan2 to 1 ulp in all four
+    quadrants and on the axes, the derivative (x dy - y dx) / (x^2 + y^2) in forward and reverse mode, and 0
+    (not NaN) at the origin."""
+    from sphere_md.space import arctan2
+
+    rng = np.random.default_rng(3)
+    y, x = rng.normal(size=(2, 2000)) * np.exp(rng.uniform(-8, 8, size=(2, 2000)))
+    y[:4], x[:4] = [0.0, 0.0, 1.0, -1.0], [1.0, -1.0, 0.0, 0.0]
+    np.testing.assert_allclose(np.asarray(arctan2(jnp.asarray(y), jnp.asarray(x))), np.arctan2(y, x),
+                               rtol=4e-16, atol=1e-300)
+    dy, dx = jax.vmap(jax.grad(arctan2, argnums=(0, 1)))(jnp.asarray(y), jnp.asarray(x))
+    r2 = x * x + y * y
+    np.testing.assert_allclose(np.asarray(dy), x / r2, rtol=1e-14)
+    np.testing.assert_allclose(np.asarray(dx), -y / r2, rtol=1e-14)
+    _, tangent = jax.jvp(arctan2, (jnp.asarray(y), jnp.asarray(x)), (jnp.ones(2000), jnp.ones(2000)))
+    np.testing.assert_allclose(np.asarray(tangent), (x - y) / r2, rtol=1e-13)
+    assert jax.grad(arctan2, argnums=(0, 1))(0.0, 0.0) == (0.0, 0.0)
