@@ -7,19 +7,24 @@ float64 about 4.6 MiB per step, three times the whole forward run.  This module 
 
   forward   exactly :func:`sphere_md.forces.all_pairs` (same values, bit for bit); it saves only its inputs
             (positions, velocities, diameters, masses, Params: O(N));
-  backward  the pullback of the same law, recomputed in ``blocks`` row blocks of B = ceil(N / blocks) disks
-            (a ``lax.scan`` over blocks; block b holds the (B, N) rows i in b against every j), so at most
-            one block's residuals, (B, N), are alive at a time.  For block b the outputs are
+  backward  the pullback of the same law, recomputed in ``blocks`` chunks of the N (N - 1) / 2 unordered
+            pairs i < j (a ``lax.scan`` over chunks of C = ceil(N (N - 1) / 2 / blocks) pairs; each pair is
+            evaluated once for both disks with :func:`sphere_md.forces.contact_pair_forces`, half the work of
+            the ordered N^2 loop), so at most one chunk's residuals, O(C), are alive at a time.  For chunk c
 
-                F_i = sum_j F_ij (i in b),   P_b = -sum_{i in b, j} F_diss,ij . v_i,   U_b = (1/2) sum_{i in b, j} U_ij
+                F_i = sum_{(i, j) in c} F_ij + sum_{(j, i) in c} F_ij,   P_c = -sum_{pairs in c} P_pair,
+                U_c = sum_{pairs in c} U_pair
 
-            and the cotangents of all inputs are accumulated over blocks: dL/dx = sum_b (dF_b/dx)^T g_F +
-            (dP_b/dx) g_P + (dU_b/dx) g_U.  Since F, P and U are sums over rows, this is the exact derivative
-            of the same function (only the summation order of the cotangents differs, round-off).
+            with P_pair = F_diss,i . v_i + F_diss,j . v_j, and F = sum_c F_c, P = sum_c P_c, U = sum_c U_c are
+            the forward's outputs (all_pairs' double sum over ordered pairs halves U, and its P counts both
+            ends of each pair).  The cotangents of all inputs are accumulated over the chunks:
+            dL/dx = sum_c (dF_c/dx)^T g_F + (dP_c/dx) g_P + (dU_c/dx) g_U, the exact derivative of the same
+            function (only the summation order differs: round-off; tests/test_pair_gradient.py, 1e-12).
 
-The cost: the backward pass evaluates the law once more (the blocks' recomputation), about one extra forward
-pair loop per differentiated step; the memory of the pair loop's backward drops by ~``blocks``.
-benchmarks/gradient_memory.py measures both.
+The cost: the backward pass evaluates the law once more (the chunks' recomputation, over half the ordered
+pairs), in exchange for the (N, N) residuals; with ``blocks`` = 4 at N = 100, the memory of a 20 000-step
+gradient drops from 8.8 to 4.2 MiB at about the same time (benchmarks/gradient_memory.py,
+docs/results/sensitivity.md).
 
 Outputs without a derivative here: the contact count and the deepest pair's disk (integers), and the two
 diagnostics max_overlap_ratio and max_pair_power (the guard's threshold and the ablation monitor: a max over
@@ -42,12 +47,12 @@ import numpy as np
 from sphere_md.forces import all_pairs, contact_pair_forces
 from sphere_md.params import Params
 
-#: Row blocks of the backward pass (memory of the pair backward / blocks, one more law evaluation).
+#: Chunks of pairs in the backward pass (memory of the pair backward / blocks, one more law evaluation).
 DEFAULT_BLOCKS = 4
 
 
 def all_pairs_blocked_backward(pos, vel, active, diameter, mass, params: Params, blocks: int = DEFAULT_BLOCKS):
-    """:func:`sphere_md.forces.all_pairs` (same outputs) with the row-blocked reverse-mode derivative above."""
+    """:func:`sphere_md.forces.all_pairs` (same outputs) with the chunked reverse-mode derivative above."""
     return _blocked(blocks, pos, vel, active, diameter, mass, params)
 
 

@@ -48,7 +48,7 @@ class Params:
       spin          disk spin and tangential contact history (sphere_md.rotation): off = the paper's model
       pair_backward how reverse mode differentiates the all-pairs loop: "autodiff" (JAX's own transpose; it
                     keeps every (N, N) intermediate of a step, and forward mode works) or "blocked"
-                    (sphere_md.pair_gradient: a custom VJP that recomputes the law in row blocks, O(N^2 / blocks)
+                    (sphere_md.pair_gradient: a custom VJP that recomputes the law in chunks of pairs, O(N^2 / blocks)
                     memory; reverse mode only).  Forces and trajectories are the same either way.
     """
 

@@ -24,9 +24,14 @@ list's indices are integers, so no derivative flows through them, and its rebuil
 differentiated scan) only selects which pairs are evaluated: the derivative is that of the same discrete map,
 equal to the all-pairs one to round-off.  Its capacities are sized on the host by a forward run (objective
 only), redone with a larger list after an overflow, as ``simulate`` redoes a chunk; the derivative run checks
-its own list again.  Cost at N = 100, 20 000 steps (benchmarks/gradient_memory.py, docs/results/sensitivity.md):
-the list's gradient is 15-20x faster and needs 2.1x less memory than the all-pairs one (4.1x the time and 18x
-the memory of the list's own forward run, whose footprint is O(N) while reverse mode keeps ~300 carries).
+its own list again.
+
+Reverse mode differentiates the all-pairs loop with the chunked custom VJP of :mod:`sphere_md.pair_gradient`
+(``pair_backward="blocked"``, default; "autodiff" for JAX's own transpose, which keeps the step's (N, N)
+intermediates); forward mode always uses JAX's own derivative.  Cost at N = 100, 20 000 steps
+(benchmarks/gradient_memory.py, docs/results/sensitivity.md): reverse with all pairs 2.7x the memory and 3.7x
+the time of the forward run; forward mode with the neighbor list 1.5x and 3.3x; reverse with the list 3.9x the
+time but 18x the memory of its O(N) forward run (reverse mode keeps ~300 checkpointed carries).
 
 An ensemble (``replicas`` K > 1, seeds seed .. seed + K - 1 drawn with :func:`sphere_md.initial.random_state`
 exactly as ``sphere-md run --seed`` draws them) is one ``vmap``; the result is the ensemble mean of J and of

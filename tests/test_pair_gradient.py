@@ -37,8 +37,8 @@ def _functional(loop, weights):
 @pytest.mark.parametrize("law, blocks", [(dict(), (1, 7)), (dict(contact_law="hertz", clamp_normal=True), (4,)),
                                          (dict(flat=True), (40,))])
 def test_blocked_backward_is_the_derivative_of_the_same_loop(law, blocks):
-    """Blocks: one block, blocks of 4 rows with a partial last block (23 disks), blocks that divide N unevenly,
-    more blocks than disks."""
+    """Chunks of pairs: one chunk, 7 chunks (253 pairs: a padded last chunk), 4 chunks, more chunks than
+    disks."""
     params = Params(radius=3.0, mu=0.2, **law).astype(jnp.float64)
     pos, vel, active, diameter, mass = _crowded(params)
     weights = jax.random.normal(jax.random.PRNGKey(0), pos.shape)
