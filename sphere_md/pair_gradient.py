@@ -2,7 +2,7 @@
 
 JAX's own transpose of :func:`sphere_md.forces.all_pairs` keeps every (N, N) and (N, N, 3) intermediate of
 the contact law (geometry, unit vectors, forces, masks) until the backward pass of that step: at N = 100 in
-float64 about 4.6 MiB per step, three times the whole forward run.  This module gives the same loop a
+float64 about 4.5 MiB per step, three times the whole forward run.  This module gives the same loop a
 ``jax.custom_vjp``:
 
   forward   exactly :func:`sphere_md.forces.all_pairs` (same values, bit for bit); it saves only its inputs
@@ -23,7 +23,7 @@ float64 about 4.6 MiB per step, three times the whole forward run.  This module 
 
 The cost: the backward pass evaluates the law once more (the chunks' recomputation, over half the ordered
 pairs), in exchange for the (N, N) residuals; with ``blocks`` = 4 at N = 100, the memory of a 20 000-step
-gradient drops from 8.8 to 4.2 MiB at about the same time (benchmarks/gradient_memory.py,
+gradient drops from 7.0 to 4.2 MiB at about the same time (benchmarks/gradient_memory.py,
 docs/results/sensitivity.md).
 
 Outputs without a derivative here: the contact count and the deepest pair's disk (integers), and the two

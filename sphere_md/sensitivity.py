@@ -385,7 +385,7 @@ def sensitivity(params: Params, state_or_states=None, wrt=DEFAULT_WRT, *, steps:
     integer indices carry no derivative); with the list, a forward run (objective only) first sizes it, redone
     with a larger list after an overflow, and the derivative run is redone likewise if its list overflows.
     ``pair_backward``: how reverse mode differentiates the all-pairs loop (:class:`sphere_md.params.Params`):
-    "blocked" (the row-blocked custom VJP of :mod:`sphere_md.pair_gradient`, ~3x less memory) or "autodiff";
+    "blocked" (the chunked custom VJP of :mod:`sphere_md.pair_gradient`, ~1.7x less memory) or "autodiff";
     forward mode and the neighbor list always use JAX's own derivative.  The values are the same either way.
     """
     if mode not in MODES:

@@ -52,7 +52,7 @@ def add_parser(sub):
                         "(one tangent per parameter, memory independent of the run length)")
     g.add_argument("--pair-backward", choices=("blocked", "autodiff"), default="blocked",
                    help="reverse mode's derivative of the all-pairs loop: blocked (a custom VJP recomputing the "
-                        "law in chunks of pairs, ~3x less memory; default) or autodiff (JAX's own); the same "
+                        "law in chunks of pairs, ~1.7x less memory; default) or autodiff (JAX's own); the same "
                         "numbers either way")
     g.add_argument("--window", type=_float, default=None, metavar="TAU",
                    help="truncated backpropagation: cut the derivative's memory every TAU time units (a multiple "
