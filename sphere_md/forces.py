@@ -103,7 +103,7 @@ def contact_pair_terms(pos_i, pos_j, vel_i, vel_j, diam_i, diam_j, mass_i, mass_
 
 
 def contact_pair_forces(pos_i, pos_j, vel_i, vel_j, diam_i, diam_j, mass_i, mass_j, pair_mask, params: Params,
-                        frames_i=None, frames_j=None, spin=None):
+                        frames_i=None, frames_j=None, spin=None, pair_constants=None):
     """The disk-disk law evaluated once per unordered pair (i, j), for both disks (the half-list pair loop).
 
     The same law as :func:`contact_pair_terms` (module docstring), with one geometry evaluation for the pair:
@@ -122,6 +122,9 @@ def contact_pair_forces(pos_i, pos_j, vel_i, vel_j, diam_i, diam_j, mass_i, mass
     velocities and spins (for the spring's increment), the springs before the step.  The slip then includes
     the spins, the energy the springs', and three outputs follow: torque (the same on both disks), xi after
     the step, spring energy removed by resets.
+
+    ``pair_constants`` = (d_ij, m_e) of each pair, precomputed (then diam_* and mass_* are not used): the
+    neighbor list keeps them between rebuilds (:class:`sphere_md.neighbors.PairTable`).
     """
     if params.ablation == "frame-difference" and not params.flat and spin is None:
         force_i, power_i, energy, touching, ratio = contact_pair_terms(
@@ -130,8 +133,11 @@ def contact_pair_forces(pos_i, pos_j, vel_i, vel_j, diam_i, diam_j, mass_i, mass
             pos_j, pos_i, vel_j, vel_i, diam_j, diam_i, mass_j, mass_i, pair_mask, params, frames_j, frames_i)
         return force_i, force_j, power_i + power_j, energy, touching, ratio
     s, t_ij, t_ji, b = pair_geometry(pos_i, pos_j, params.radius, params.flat)
-    d_ij = 0.5 * (diam_i + diam_j)
-    m_e = 2.0 * mass_i * mass_j / (mass_i + mass_j)
+    if pair_constants is None:
+        d_ij = 0.5 * (diam_i + diam_j)
+        m_e = 2.0 * mass_i * mass_j / (mass_i + mass_j)
+    else:
+        d_ij, m_e = pair_constants
     overlap = d_ij - s
     touching = pair_mask & (overlap > 0)
     s_dot = -jnp.sum(vel_i * t_ij, -1) - jnp.sum(vel_j * t_ji, -1)
@@ -206,12 +212,18 @@ def all_pairs(pos, vel, active, diameter, mass, params: Params, frames=None):
 def _deepest(ratio, n, rows=None):
     """(max overlap ratio, the disk of that pair): ``ratio`` flat over pairs in row order, ``rows`` their first
     disk (default: an N x N matrix flattened, row = index // N; all_pairs passes its upper triangle, so both
-    loops name the smaller index of the deepest pair, its ratio computed from that end)."""
+    loops name the smaller index of the deepest pair, its ratio computed from that end).
+
+    The first pair holding the maximum is found as the smallest index where ratio == max: jnp.argmax's
+    answer, but two reductions that XLA's CPU backend splits over threads (argmax's variadic reduce runs on
+    one: 82 against 29 us for 40 000 pairs).
+    """
     if ratio.size == 0:
         return jnp.zeros((), ratio.dtype), jnp.zeros((), jnp.int32)
-    k = jnp.argmax(ratio)
+    largest = jnp.max(ratio)
+    k = jnp.min(jnp.where(ratio == largest, jnp.arange(ratio.size, dtype=jnp.int32), ratio.size - 1))
     disk = k // n if rows is None else rows[k]
-    return jnp.maximum(ratio[k], 0.0), disk.astype(jnp.int32)
+    return jnp.maximum(largest, 0.0), disk.astype(jnp.int32)
 
 
 def wall_drive(params: Params, t):

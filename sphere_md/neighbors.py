@@ -33,15 +33,19 @@ than K neighbours, there are more than ``max_pairs`` pairs, or the grid is too f
 MUST check it after a chunk of steps and, if set, re-allocate (:func:`reallocate`) and redo the chunk.  Pairs
 are never dropped silently.
 
-Verlet skin: the list keeps the positions of its last build.  The run loop
+Verlet skin: the list keeps the positions of its last build.  The list is complete for a force evaluation
+at which every disk is within skin / 2 of its reference position: by the triangle inequality a pair closer
+than d_max then was closer than d_max + skin = cutoff at the build.  The run loop
 (:func:`sphere_md.simulation.scan_records`) calls :func:`update` at the start of every step, which rebuilds
-(``lax.cond``) only when some active disk has moved more than skin / 4 along the sphere since the last build
-(or the active mask changed), and :func:`check_step` after the step, which flags ``overflow`` if some disk
-moved more than skin / 4 within that one step.  So at every force evaluation of the step each disk is within
-skin / 4 + skin / 4 = skin / 2 of its reference position, and by the triangle inequality a pair closer than
-d_max then was closer than d_max + skin = cutoff at the build: it is in the list.  (The rule is skin / 4, not
-the textbook skin / 2, because the list is updated at the start of a step, before the disks move.)  A step
-that moves a disk further is flagged like a capacity overflow; :func:`reallocate` then widens the skin.
+(``lax.cond``) only when some active disk has moved more than (1/2 - 1/8) skin = 3/8 skin along the sphere since
+the last build (or the active mask changed), and :func:`check_step` after the step, which checks that
+invariant itself at the step's new positions (where the forces were evaluated) and flags ``overflow`` if some
+disk is further than skin / 2 from its reference.  The 1/8 skin kept in hand is the step allowance: a flag needs
+a single step longer than skin / 8 (0.04 d at the default skin, against |v| dt ~ 0.005 d in typical runs), and
+:func:`reallocate` then widens the skin to 8 times that step (times the capacity multiplier), so the redone
+chunk cannot flag at the same step.  (The textbook rule, a rebuild at skin / 2, needs the check between the
+drift and the force evaluation; updating at the start of the step costs this allowance, 1.5x more rebuilds
+than the textbook rule in ballistic motion, where the previous allowance of a quarter of the skin cost 2x.)
 Inactive disks are put in a sentinel cell: they are no one's candidate and their rows are empty.
 
 Under ``jax.vmap`` a ``lax.cond`` with a batched predicate runs both branches (a rebuild every step).  Pass
@@ -75,9 +79,46 @@ from sphere_md.space import angles_of
 # Cells are made this much wider than the cutoff, so that round-off in the cell index (float32 theta, phi)
 # can never separate a pair closer than the cutoff by two cells.
 _CELL_SAFETY = 1.0 + 1e-3
-# A rebuild when a disk has moved this fraction of the skin since the last build, and an overflow when a disk
-# moves more than this fraction within one step (see the module docstring: 2 x 1/4 = 1/2 of the skin each side).
-REBUILD_FRACTION = 0.25
+# The list is complete while every disk is within this fraction of the skin of its reference position ...
+VALID_FRACTION = 0.5
+# ... and one step may move a disk this fraction of the skin without a flag: a rebuild at the start of a step
+# when a disk has moved VALID_FRACTION - STEP_ALLOWANCE = 3/8 of the skin (see the module docstring).
+STEP_ALLOWANCE = 0.125
+REBUILD_FRACTION = VALID_FRACTION - STEP_ALLOWANCE
+
+
+@dataclass
+class PairTable:
+    """What the pair loop needs of each half-list slot besides positions and velocities (per system).
+
+    i, j               (P,) int32: pair_i, pair_j with the padding N replaced by the self pair (N-1, N-1)
+    mask               (P,) bool: a real pair of two active disks
+    contact_diameter   (P,) d_ij = (d_i + d_j) / 2 [d]
+    effective_mass     (P,) m_e = 2 m_i m_j / (m_i + m_j) [m]
+
+    It changes only when the list is rebuilt, so the run loop makes it in the rebuild (:func:`update` with
+    ``statics=``) instead of every step: at N = 16 000 these gathers, selects and the division are ~0.3 ms of a
+    ~2.8 ms step when they are per-step work.  Made from the state the run loop advances (whose active mask
+    the list follows, and whose diameters and masses a run does not change); :func:`neighbor_pairs` makes it
+    from its own arguments when the list has none.
+    """
+
+    i: jnp.ndarray
+    j: jnp.ndarray
+    mask: jnp.ndarray
+    contact_diameter: jnp.ndarray
+    effective_mass: jnp.ndarray
+
+
+def pair_table(pair_i, pair_j, active, diameter, mass) -> PairTable:
+    """The :class:`PairTable` of a half list (padded with N) for these disks."""
+    n = active.shape[0]
+    valid = pair_i < n
+    i = jnp.where(valid, pair_i, n - 1)
+    j = jnp.where(valid, pair_j, n - 1)
+    mass_i, mass_j = mass[i], mass[j]
+    return PairTable(i, j, valid & active[i] & active[j], 0.5 * (diameter[i] + diameter[j]),
+                     2.0 * mass_i * mass_j / (mass_i + mass_j))
 
 
 @dataclass
@@ -91,15 +132,17 @@ class NeighborList:
     reference      (N, 3): positions at the last build
     active         (N,) bool: the active mask at the last build
     cutoff         d_max + skin [d], the list's radius
-    skin           [d]; a rebuild happens when an active disk has moved more than skin / 4
-    overflow       bool, sticky: some build exceeded a capacity (or the grid was too fine), or a disk moved more
-                   than skin / 4 in one step: re-allocate and redo
+    skin           [d]; a rebuild happens when an active disk has moved more than 3/8 skin
+    overflow       bool, sticky: some build exceeded a capacity (or the grid was too fine), or a step took a disk
+                   further than skin / 2 from its reference position: re-allocate and redo
     n_builds       number of builds since allocation (int32)
     max_occupancy  the largest cell occupancy seen at any build (exact, also when over capacity)
     max_count      the largest number of neighbours of a disk seen at any build (exact unless a cell overflowed)
     max_pair_count the largest number of pairs seen at any build (exact unless a cell or a row overflowed)
     max_step       the largest displacement of a disk within one step seen by :func:`check_step` [d] (R times the
                    chord of the unit normals on the sphere, <= the geodesic; the distance on the strip)
+    table          the :class:`PairTable` of the half list for the run's disks, or None (inside the run loop
+                   only: :func:`sphere_md.simulation.scan_records` makes it at each rebuild and drops it at the end)
     cell_capacity  static: slots per cell
     grid           static: (nx, ny), cells across the band (theta) and along it (phi)
     """
@@ -117,6 +160,7 @@ class NeighborList:
     max_count: jnp.ndarray
     max_pair_count: jnp.ndarray
     max_step: jnp.ndarray
+    table: PairTable | None = None
     cell_capacity: int = static_field(default=1)
     grid: tuple = static_field(default=(1, 1))
 
@@ -311,46 +355,54 @@ def _build(pos, active, params: Params, cutoff, grid, cell_capacity, max_neighbo
 
 # --- the public API --------------------------------------------------------------------------------------
 
-def rebuild(nbrs: NeighborList, pos, active, params: Params) -> NeighborList:
-    """Rebuild the list at ``pos`` now (jit/scan-safe); ``overflow`` is or-ed with this build's."""
+def rebuild(nbrs: NeighborList, pos, active, params: Params, statics=None) -> NeighborList:
+    """Rebuild the list at ``pos`` now (jit/scan-safe); ``overflow`` is or-ed with this build's.
+
+    ``statics`` = (diameter, mass) of the disks: the rebuilt list then carries their :class:`PairTable`.
+    """
     idx, pair_i, pair_j, overflow, occupancy, count, pair_count = _build(
         pos, active, params, nbrs.cutoff, nbrs.grid, nbrs.cell_capacity, nbrs.max_neighbors, nbrs.max_pairs)
+    table = None if statics is None else pair_table(pair_i, pair_j, active, *statics)
     return NeighborList(idx, pair_i, pair_j, pos, active, nbrs.cutoff, nbrs.skin, nbrs.overflow | overflow,
                         nbrs.n_builds + 1, jnp.maximum(nbrs.max_occupancy, occupancy),
                         jnp.maximum(nbrs.max_count, count), jnp.maximum(nbrs.max_pair_count, pair_count),
-                        nbrs.max_step, nbrs.cell_capacity, nbrs.grid)
+                        nbrs.max_step, table, nbrs.cell_capacity, nbrs.grid)
 
 
 def needs_rebuild(nbrs: NeighborList, pos, active, params: Params):
-    """True when an active disk has moved more than skin / 4 (geodesic) since the last build, or the mask changed."""
-    # chord > threshold <=> geodesic > skin / 4 (monotone); the threshold errs on the early side.
+    """True when an active disk has moved more than 3/8 skin (geodesic) since the last build, or the mask changed."""
+    # chord > threshold <=> geodesic > 3/8 skin (monotone); the threshold errs on the early side.
     moved2 = _squared_chord(nbrs.reference, pos, params)
     limit2 = _chord_threshold(params, REBUILD_FRACTION * nbrs.skin, pos.dtype, widen=False)
     return jnp.any(active & (moved2 > limit2)) | jnp.any(active != nbrs.active)
 
 
-def update(nbrs: NeighborList, pos, active, params: Params, axis_name=None) -> NeighborList:
-    """The list for ``pos``: itself if no disk moved more than skin / 4, else a rebuild (``lax.cond``).
+def update(nbrs: NeighborList, pos, active, params: Params, axis_name=None, statics=None) -> NeighborList:
+    """The list for ``pos``: itself if no disk moved more than 3/8 skin, else a rebuild (``lax.cond``).
 
     jit-, scan- and vmap-safe.  Under ``jax.vmap(..., axis_name=name)`` pass ``axis_name=name``: the members
-    then rebuild together and the cond stays a real branch (see the module docstring).
+    then rebuild together and the cond stays a real branch (see the module docstring).  ``statics`` =
+    (diameter, mass): a rebuild remakes the :class:`PairTable` (give it when ``nbrs`` has one).
     """
     need = needs_rebuild(nbrs, pos, active, params)
     if axis_name is not None:
         need = jax.lax.psum(need.astype(jnp.int32), axis_name) > 0
-    return jax.lax.cond(need, lambda: rebuild(nbrs, pos, active, params), lambda: nbrs)
+    return jax.lax.cond(need, lambda: rebuild(nbrs, pos, active, params, statics), lambda: nbrs)
 
 
 def check_step(nbrs: NeighborList, before, after, active, params: Params) -> NeighborList:
-    """Flag ``overflow`` if an active disk moved more than skin / 4 from ``before`` to ``after`` (one step).
+    """Flag ``overflow`` if an active disk is further than skin / 2 from its reference position at ``after``.
 
-    Such a step could bring a pair that is not in the list into contact (module docstring); the caller redoes
-    the chunk with :func:`reallocate`, which widens the skin to cover ``max_step``.
+    ``after`` are the positions of the force evaluation of the step that went from ``before`` to ``after``
+    with this list; further than skin / 2, a pair that is not in the list could have touched (module
+    docstring), and the caller redoes the chunk with :func:`reallocate`, which widens the skin to cover
+    ``max_step`` (the largest displacement within one step, ``before`` to ``after``, kept here).
     """
-    moved2 = jnp.where(active, _squared_chord(before, after, params), 0.0)
-    limit2 = _chord_threshold(params, REBUILD_FRACTION * nbrs.skin, after.dtype, widen=False)
+    moved2 = jnp.where(active, _squared_chord(nbrs.reference, after, params), 0.0)
+    limit2 = _chord_threshold(params, VALID_FRACTION * nbrs.skin, after.dtype, widen=False)
+    step2 = jnp.where(active, _squared_chord(before, after, params), 0.0)
     scale = 1.0 if params.flat else params.radius
-    step = scale * jnp.sqrt(jnp.max(moved2, initial=0.0))
+    step = scale * jnp.sqrt(jnp.max(step2, initial=0.0))
     return dataclasses.replace(nbrs, overflow=nbrs.overflow | jnp.any(moved2 > limit2),
                                max_step=jnp.maximum(nbrs.max_step, step.astype(nbrs.max_step.dtype)))
 
@@ -393,7 +445,8 @@ def _fresh(pos, active, params, cutoff, skin, grid, cell_capacity, max_neighbors
             idx=jnp.full((n, max_neighbors), n, jnp.int32), pair_i=jnp.full((max_pairs,), n, jnp.int32),
             pair_j=jnp.full((max_pairs,), n, jnp.int32), reference=p, active=a, cutoff=cutoff.astype(p.dtype),
             skin=skin.astype(p.dtype), overflow=jnp.asarray(False), n_builds=zero, max_occupancy=zero,
-            max_count=zero, max_pair_count=zero, max_step=jnp.zeros((), p.dtype), cell_capacity=cell_capacity,
+            max_count=zero, max_pair_count=zero, max_step=jnp.zeros((), p.dtype), table=None,
+            cell_capacity=cell_capacity,
             grid=grid)
         return rebuild(nbrs, p, a, q)
 
@@ -451,7 +504,8 @@ def reallocate(nbrs: NeighborList, pos, active, diameter, params: Params, capaci
 
     Use it to redo a chunk whose list overflowed: the new capacities cover the largest occupancy and neighbour
     count ``nbrs`` met during the chunk (times ``capacity_multiplier``), so the redo cannot overflow the same way;
-    if a step moved a disk more than skin / 4 (``max_step``), the skin grows to 4 max_step times the multiplier.
+    if a step moved a disk more than the step allowance skin / 8 (``max_step``), the skin grows to 8 max_step
+    times the multiplier.
     """
     def grow(found):
         found = int(np.max(np.asarray(found)))
@@ -460,8 +514,8 @@ def reallocate(nbrs: NeighborList, pos, active, diameter, params: Params, capaci
     if skin is None:
         skin = float(np.max(np.asarray(nbrs.skin)))
         moved = float(np.max(np.asarray(nbrs.max_step)))
-        if moved > REBUILD_FRACTION * skin * (1 - 1e-3):
-            skin = moved / REBUILD_FRACTION * capacity_multiplier
+        if moved > STEP_ALLOWANCE * skin * (1 - 1e-3):
+            skin = moved / STEP_ALLOWANCE * capacity_multiplier
     return allocate(pos, active, diameter, params, skin=skin, capacity_multiplier=capacity_multiplier,
                     min_cell_capacity=grow(nbrs.max_occupancy), min_neighbors=grow(nbrs.max_count),
                     min_pairs=grow(nbrs.max_pair_count))
@@ -492,16 +546,15 @@ def neighbor_pairs(pos, vel, active, diameter, mass, params: Params, idx, frames
     the model with spin (:mod:`sphere_md.rotation`): then a seventh output (torque (N,), xi after the step
     (P,), spring energy removed by resets) follows, and the energy includes the springs'.
     """
+    table = None
     if isinstance(idx, NeighborList):
-        pair_i, pair_j = idx.pair_i, idx.pair_j
+        pair_i, pair_j, table = idx.pair_i, idx.pair_j, idx.table
     else:
         pair_i, pair_j, _ = half_list(idx)
     n = pos.shape[0]
-    valid = pair_i < n
-    # padding -> the self pair (N-1, N-1): s = 0, masked, finite; and pair_i stays sorted
-    i = jnp.where(valid, pair_i, n - 1)
-    j = jnp.where(valid, pair_j, n - 1)
-    pair_mask = valid & active[i] & active[j]
+    if table is None:
+        table = pair_table(pair_i, pair_j, active, diameter, mass)
+    i, j, pair_mask = table.i, table.j, table.mask
     fi = fj = None
     if frames is not None:
         fi = (frames[0][i], frames[1][i])
@@ -510,8 +563,12 @@ def neighbor_pairs(pos, vel, active, diameter, mass, params: Params, idx, frames
     if spin is not None:
         omega, v_half, omega_half, xi, dt = spin
         spin_pairs = (omega[i], omega[j], v_half[i], v_half[j], omega_half[i], omega_half[j], xi, dt)
-    terms = contact_pair_forces(pos[i], pos[j], vel[i], vel[j], diameter[i], diameter[j], mass[i], mass[j],
-                                pair_mask, params, fi, fj, spin_pairs)
+    if frames is None:
+        terms = contact_pair_forces(pos[i], pos[j], vel[i], vel[j], None, None, None, None, pair_mask, params,
+                                    spin=spin_pairs, pair_constants=(table.contact_diameter, table.effective_mass))
+    else:   # the frame-difference ablation evaluates the law from each end, with the disks' own values
+        terms = contact_pair_forces(pos[i], pos[j], vel[i], vel[j], diameter[i], diameter[j], mass[i], mass[j],
+                                    pair_mask, params, fi, fj, spin_pairs)
     # Materialise the pair terms once: otherwise XLA fuses the whole pair chain (gathers, geometry, law) into
     # each of the reductions below and recomputes it for every one that a caller keeps.
     terms = jax.lax.optimization_barrier(terms)

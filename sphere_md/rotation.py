@@ -52,6 +52,7 @@ import jax.numpy as jnp
 
 from sphere_md._pytree import dataclass
 from sphere_md.params import Params
+from sphere_md.space import sincos
 
 
 def moment_of_inertia(mass, diameter):
@@ -161,8 +162,8 @@ def spin_drift(n, v, a, omega, mass, diameter, radius, dt):
     positive = j_norm2 > 0
     j_norm = jnp.where(positive, jnp.sqrt(jnp.where(positive, j_norm2, 1.0)), 0.0)
     axis = j * jnp.where(positive, 1.0 / jnp.where(positive, j_norm, 1.0), 0.0)[..., None]
-    angle = (j_norm * dt / (mass * radius * radius))[..., None]
-    cos_a, sin_a = jnp.cos(angle), jnp.sin(angle)
+    cos_a, sin_a = sincos(j_norm * dt / (mass * radius * radius))
+    cos_a, sin_a = cos_a[..., None], sin_a[..., None]
 
     def rotate(x):  # Rodrigues
         return x * cos_a + jnp.cross(axis, x) * sin_a + axis * jnp.sum(axis * x, -1, keepdims=True) * (1.0 - cos_a)

@@ -11,8 +11,9 @@ the run ``failed: <why> at step <k> (disk <i>)``.
 
 Pairs: ``pairs="all"`` evaluates the contacts over all N^2 pairs; ``pairs="neighbor"`` over an O(N) neighbor
 list (:mod:`sphere_md.neighbors`) that the carry holds (``SimCarry.neighbors``).  Inside the scan the list is
-updated at the start of every step (rebuilt when a disk has moved more than skin / 4 since its last build) and
-flagged when a disk moves more than skin / 4 within a step, so no contact is ever missed.  Every chunk starts
+updated at the start of every step (rebuilt when a disk has moved more than 3/8 skin since its last build) and
+flagged when a step takes a disk further than skin / 2 from its position at the build, so no contact is ever
+missed.  Every chunk starts
 with a fresh build at the chunk's positions, so a chunk's result depends only on the carry (and the list's
 capacities, which the carry keeps in ``neighbor_capacity``): a run resumed from a checkpoint, whose list is
 rebuilt, stays bitwise equal to the uninterrupted one.  After every chunk the host checks the list's overflow
@@ -217,8 +218,9 @@ def scan_records(carry: SimCarry, params: Params, dt, t_start, *, integrator: st
             icarry, info = integ.step(c.integrator, params, t, dt)
         else:
             before = positions_of(integ, c.integrator, params)
-            active = integ.to_state(c.integrator, params).active
-            nbrs = nl.update(nbrs, before, active, params, axis_name)
+            state = integ.to_state(c.integrator, params)
+            active = state.active
+            nbrs = nl.update(nbrs, before, active, params, axis_name, statics=(state.diameter, state.mass))
             icarry, info = integ.step(c.integrator, params, t, dt, neighbors=nbrs)
         new = SimCarry(icarry, c.step + 1, c.dissipated.add(info.dissipated_work), c.injected.add(info.injected_work),
                        c.fault, c.fault_step, c.fault_disk, c.neighbor_capacity, c.neighbor_skin, nbrs)
@@ -255,12 +257,17 @@ def scan_records(carry: SimCarry, params: Params, dt, t_start, *, integrator: st
 
     if remat:
         one_record = jax.checkpoint(one_record)
-    if carry.neighbors is not None:
-        # A fresh build: the chunk then depends on the carry alone, not on the list's history (exact resume).
-        state = integ.to_state(carry.integrator, params)
-        carry = dataclasses.replace(carry, neighbors=nl.rebuild(
-            carry.neighbors, positions_of(integ, carry.integrator, params), state.active, params))
-    return jax.lax.scan(one_record, carry, None, length=n_records)
+    if carry.neighbors is None:
+        return jax.lax.scan(one_record, carry, None, length=n_records)
+    # A fresh build: the chunk then depends on the carry alone, not on the list's history (exact resume).  It
+    # makes the list's pair table, which every rebuild of the chunk remakes, and which is dropped at the end so
+    # that the returned carry has the structure of the one given (one compilation for every chunk).
+    state = integ.to_state(carry.integrator, params)
+    carry = dataclasses.replace(carry, neighbors=nl.rebuild(
+        carry.neighbors, positions_of(integ, carry.integrator, params), state.active, params,
+        statics=(state.diameter, state.mass)))
+    carry, records = jax.lax.scan(one_record, carry, None, length=n_records)
+    return dataclasses.replace(carry, neighbors=dataclasses.replace(carry.neighbors, table=None)), records
 
 
 advance = jax.jit(scan_records, static_argnames=("integrator", "n_records", "record_every", "trajectory", "guards",

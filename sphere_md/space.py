@@ -75,6 +75,49 @@ def _arctan2_jvp(primals, tangents):
     return arctan2(y, x), jnp.where(positive, (x * dy - y * dx) / jnp.where(positive, r2, 1.0), 0.0)
 
 
+# Taylor coefficients of sin(x) / x and cos(x) in z = x^2, to the x^18 terms: on |x| <= pi/4 the first omitted
+# terms are below 2e-18 (relative), so both are exact to float64 round-off there.
+_SIN_TAYLOR = tuple((-1) ** k / math.factorial(2 * k + 1) for k in range(10))
+_COS_TAYLOR = tuple((-1) ** k / math.factorial(2 * k) for k in range(10))
+_SINCOS_POLY_LIMIT = math.pi / 4
+
+
+def _horner(coefficients, z):
+    result = coefficients[-1]
+    for c in reversed(coefficients[:-1]):
+        result = result * z + c
+    return result
+
+
+@jax.custom_jvp
+def sincos(x):
+    """(cos x, sin x) [-], element-wise: jnp.cos / jnp.sin's values (1 ulp in float64, ~1 ulp in float32).
+
+    Why not jnp.cos and jnp.sin: XLA's CPU backend evaluates them as ~2.6 ns library calls and does not count
+    them as expensive, so its fusion recomputes them in every consumer: the geodesic drift's nine outputs each
+    paid two of them (0.56 ms of the step at N = 16 000).  The drift angles are |v| dt / R, tiny, so the
+    Taylor series of both to x^18 (exact to float64 round-off for |x| <= pi/4) is used, as cheap element-wise
+    arithmetic; if any |x| exceeds pi/4 (only for absurd steps) a ``lax.cond`` takes jnp.cos / jnp.sin for
+    the whole array instead.
+    """
+    def polynomial():
+        z = x * x
+        return _horner(_COS_TAYLOR, z), x * _horner(_SIN_TAYLOR, z)
+
+    if x.size == 0:
+        return jnp.cos(x), jnp.sin(x)
+    small = jnp.max(jnp.abs(x)) <= _SINCOS_POLY_LIMIT
+    return jax.lax.cond(small, polynomial, lambda: (jnp.cos(x), jnp.sin(x)))
+
+
+@sincos.defjvp
+def _sincos_jvp(primals, tangents):
+    """d cos x = -sin x dx, d sin x = cos x dx."""
+    (x,), (dx,) = primals, tangents
+    cos_x, sin_x = sincos(x)
+    return (cos_x, sin_x), (-sin_x * dx, cos_x * dx)
+
+
 def _safe_divide(x, norm):
     """x / norm, with 0 where norm == 0 (broadcast over the last axis of x)."""
     positive = norm > 0

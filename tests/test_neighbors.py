@@ -114,6 +114,12 @@ def test_pair_loop_and_forces_equal_all_pairs_on_a_dense_packing(dense):
     assert int(expected[3]) > state.n // 2                       # a dense packing: many contacts
     assert_same_outputs(expected, neighbor_pairs(*args, nbrs))
     assert_same_outputs(expected, neighbor_pairs(*args, nbrs.idx))    # half list made from the rows
+    # the run loop's list carries its pair table (made at the rebuild): the same outputs, bit for bit
+    with_table = jax.jit(neighbors.rebuild)(nbrs, pos, state.active, params, (state.diameter, state.mass))
+    assert with_table.table is not None and nbrs.table is None
+    for x, y in zip(jax.tree_util.tree_leaves(neighbor_pairs(*args, nbrs)),
+                    jax.tree_util.tree_leaves(neighbor_pairs(*args, with_table)), strict=True):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
     # The whole force evaluation (walls, gravity, potential energy, dissipated power) of the package, switched.
     full = interactions(pos, vel, state.active, state.diameter, state.mass, params, 0.3)
     mine = interactions(pos, vel, state.active, state.diameter, state.mass, params, 0.3, neighbors=nbrs)
@@ -253,27 +259,33 @@ def _moved(pos, params, distance, which=None, seed=5):
 
 
 def test_skin_rules_rebuild_when_needed_flag_fast_steps_and_keep_every_contact(dense):
-    """update() rebuilds from skin / 4 since the last build on; check_step() flags a step moving a disk more
-    than skin / 4; with both, the list seen by a force evaluation still holds every contact."""
+    """update() rebuilds from 3/8 skin since the last build on; check_step() flags a disk further than skin / 2
+    from its reference position; up to that distance the list still holds every contact."""
     params, state, pos, vel, nbrs = dense
-    quarter = 0.25 * float(nbrs.skin)
+    skin = float(nbrs.skin)
+    rebuild_at = neighbors.REBUILD_FRACTION * skin
+    assert neighbors.REBUILD_FRACTION == pytest.approx(3 / 8)
     args = (vel, state.active, state.diameter, state.mass, params)
-    near = _moved(pos, params, 0.9 * quarter)
+    near = _moved(pos, params, 0.9 * rebuild_at)
     kept = update(nbrs, near, state.active, params)
     assert int(kept.n_builds) == int(nbrs.n_builds)
-    # a step of 0.9 skin / 4 more (the bound: 1.8 skin / 4 from the reference) with the old list still exact
-    step = _moved(near, params, 0.9 * quarter, seed=6)
+    # a step of 0.9 skin / 8 more (at most 0.45 skin from the reference) with the old list: no flag, exact
+    step = _moved(near, params, 0.9 * neighbors.STEP_ALLOWANCE * skin, seed=6)
     assert not bool(check_step(kept, near, step, state.active, params).overflow)
     assert_same_outputs(all_pairs(step, *args), neighbor_pairs(step, *args, kept))
-    rebuilt = update(nbrs, _moved(pos, params, 1.1 * quarter), state.active, params)
+    # the invariant itself: every disk 0.49 skin from its reference, the list is still complete
+    edge = _moved(pos, params, 0.49 * skin, seed=7)
+    assert not bool(check_step(nbrs, pos, edge, state.active, params).overflow)
+    assert_same_outputs(all_pairs(edge, *args), neighbor_pairs(edge, *args, nbrs))
+    rebuilt = update(nbrs, _moved(pos, params, 1.1 * rebuild_at), state.active, params)
     assert int(rebuilt.n_builds) == int(nbrs.n_builds) + 1
-    # one disk too fast in one step: an overflow, and reallocate widens the skin to cover it
-    fast = check_step(nbrs, pos, _moved(pos, params, 1.2 * quarter, which=5), state.active, params)
-    assert bool(fast.overflow) and float(fast.max_step) == pytest.approx(1.2 * quarter, rel=1e-3)
-    assert not bool(check_step(nbrs, pos, _moved(pos, params, 1.2 * quarter, which=5), state.active.at[5].set(False),
+    # one disk taken further than skin / 2 in one step: an overflow, and reallocate widens the skin to cover it
+    fast = check_step(nbrs, pos, _moved(pos, params, 0.6 * skin, which=5), state.active, params)
+    assert bool(fast.overflow) and float(fast.max_step) == pytest.approx(0.6 * skin, rel=1e-3)
+    assert not bool(check_step(nbrs, pos, _moved(pos, params, 0.6 * skin, which=5), state.active.at[5].set(False),
                                params).overflow)
     wider = neighbors.reallocate(fast, pos, state.active, state.diameter, params)
-    assert float(wider.skin) >= 4 * 1.2 * quarter and not bool(wider.overflow)
+    assert float(wider.skin) >= 0.6 * skin / neighbors.STEP_ALLOWANCE and not bool(wider.overflow)
     # a change of the active mask forces a rebuild too
     masked = update(nbrs, pos, state.active.at[3].set(False), params)
     assert int(masked.n_builds) == int(nbrs.n_builds) + 1
@@ -297,7 +309,7 @@ def test_vmap_over_two_members_with_different_radii():
         single = jax.tree_util.tree_map(lambda x, m=m: x[m], nbrs)
         check_list(single, pos[m], state.active[m], p)
     # update under vmap, the members agreeing through axis_name: a real cond, and member 0's move rebuilds both
-    new = jnp.stack([_moved(pos[0], members[0], 0.1), pos[1]])
+    new = jnp.stack([_moved(pos[0], members[0], 0.15), pos[1]])
     upd = jax.vmap(lambda nb, x, a, p: neighbors.update(nb, x, a, p, axis_name="m"), axis_name="m")
     assert "cond" in str(jax.make_jaxpr(upd)(nbrs, new, state.active, params))
     out = jax.jit(upd)(nbrs, new, state.active, params)

@@ -309,3 +309,22 @@ def test_vectorised_arctan2_equals_numpy_and_has_the_analytic_derivative():
     _, tangent = jax.jvp(arctan2, (jnp.asarray(y), jnp.asarray(x)), (jnp.ones(2000), jnp.ones(2000)))
     np.testing.assert_allclose(np.asarray(tangent), (x - y) / r2, rtol=1e-13)
     assert jax.grad(arctan2, argnums=(0, 1))(0.0, 0.0) == (0.0, 0.0)
+
+
+def test_polynomial_sincos_equals_numpy_and_falls_back_for_large_angles():
+    """space.sincos (the Taylor series on |x| <= pi/4, jnp.cos / jnp.sin beyond): numpy's values to 1 ulp over
+    the drift's range, exact values for angles beyond pi/4 (the fallback), and the derivative (-sin, cos)."""
+    from sphere_md.space import sincos
+
+    rng = np.random.default_rng(4)
+    x = np.concatenate([rng.uniform(-np.pi / 4, np.pi / 4, 4000), np.exp(rng.uniform(-30, -1, 1000)), [0.0]])
+    cos_x, sin_x = (np.asarray(v) for v in jax.jit(sincos)(jnp.asarray(x)))
+    np.testing.assert_allclose(cos_x, np.cos(x), rtol=3e-16, atol=0)
+    np.testing.assert_allclose(sin_x, np.sin(x), rtol=3e-16, atol=1e-300)
+    large = np.array([0.1, 1.0, -2.5, 40.0])
+    for got, want in zip(jax.jit(sincos)(jnp.asarray(large)), (np.cos(large), np.sin(large)), strict=True):
+        np.testing.assert_allclose(np.asarray(got), want, rtol=1e-15)
+    d_cos = jax.vmap(jax.grad(lambda v: sincos(v)[0]))(jnp.asarray(x[:50]))
+    d_sin = jax.vmap(jax.grad(lambda v: sincos(v)[1]))(jnp.asarray(x[:50]))
+    np.testing.assert_allclose(np.asarray(d_cos), -np.sin(x[:50]), rtol=1e-15, atol=1e-300)
+    np.testing.assert_allclose(np.asarray(d_sin), np.cos(x[:50]), rtol=1e-15)

@@ -34,7 +34,7 @@ from sphere_md._pytree import dataclass
 from sphere_md.forces import interactions
 from sphere_md.integrators.base import Integrator, StepInfo, register
 from sphere_md.params import Params
-from sphere_md.space import angles_of, frame_of, from_embedded, safe_norm, spherical_frame, to_embedded
+from sphere_md.space import angles_of, frame_of, from_embedded, safe_norm, sincos, spherical_frame, to_embedded
 from sphere_md.state import State
 
 
@@ -60,8 +60,8 @@ def geodesic_drift(n, v, a, radius, dt):
     """
     speed = safe_norm(v)
     direction = v * jnp.where(speed > 0, 1.0 / jnp.where(speed > 0, speed, 1.0), 0.0)[..., None]
-    angle = (speed * dt / radius)[..., None]
-    cos_a, sin_a = jnp.cos(angle), jnp.sin(angle)
+    cos_a, sin_a = sincos(speed * dt / radius)
+    cos_a, sin_a = cos_a[..., None], sin_a[..., None]
     new_direction = direction * cos_a - n * sin_a
     n_new = n * cos_a + direction * sin_a
     n_new = n_new / jnp.linalg.norm(n_new, axis=-1, keepdims=True)
@@ -159,7 +159,7 @@ def step(carry: VerletCarry, params: Params, t, dt, neighbors=None, second_order
     ``second_order_velocity=False`` evaluates the velocity-dependent forces at v_half (``"verlet-half"``).
 
     ``neighbors``: a neighbor list valid at the positions after the drift (None = all pairs); the run loop
-    keeps it valid (:mod:`sphere_md.neighbors`: skin / 4 rule).
+    keeps it valid (:mod:`sphere_md.neighbors`: the skin / 2 invariant, checked after the step).
     """
     if params.spin:
         return _step_spin(carry, params, t, dt, neighbors, second_order_velocity)
