@@ -74,7 +74,7 @@ import numpy as np
 from sphere_md._pytree import dataclass, static_field
 from sphere_md.forces import _deepest, contact_pair_forces
 from sphere_md.params import Params, theta_bounds
-from sphere_md.space import angles_of
+from sphere_md.space import arctan2
 
 # Cells are made this much wider than the cutoff, so that round-off in the cell index (float32 theta, phi)
 # can never separate a pair closer than the cutoff by two cells.
@@ -225,7 +225,10 @@ def _cell_coordinates(pos, params: Params, grid):
         theta = jnp.pi / 2 - pos[..., 1] / params.radius
         phi = pos[..., 0] / params.radius
     else:
-        theta, phi = angles_of(pos)
+        # the vectorised arctan2 (angles_of keeps jnp.arctan2, a scalar library call on XLA's CPU backend): a
+        # cell index may differ in the last ulp at a cell boundary, which _CELL_SAFETY covers
+        rho = jnp.sqrt(pos[..., 0] * pos[..., 0] + pos[..., 1] * pos[..., 1])
+        theta, phi = arctan2(rho, pos[..., 2]), arctan2(pos[..., 1], pos[..., 0])
     fx = (theta - theta_top) / (theta_bot - theta_top)
     fy = jnp.mod(phi, 2 * jnp.pi) / (2 * jnp.pi)
     ix = jnp.clip(jnp.floor(fx * nx), 0, nx - 1).astype(jnp.int32)
@@ -246,9 +249,18 @@ def _cells(pos, active, params: Params, grid):
     n_cells = nx * ny
     ix, iy = _cell_coordinates(pos, params, grid)
     cell = jnp.where(active, ix * ny + iy, n_cells).astype(jnp.int32)
-    order = jnp.argsort(cell, stable=True).astype(jnp.int32)
+    n = cell.shape[0]
+    if (n_cells + 1) * n < 2**31:
+        # One int32 key, cell * N + index, sorted alone: the same order as a stable argsort of the cells, and 4.5x
+        # faster on XLA's CPU backend (1.0 against 4.5 ms for N = 16 000), whose two-operand sort calls a
+        # comparator per comparison.
+        key = jax.lax.sort(cell * n + jnp.arange(n, dtype=jnp.int32), is_stable=False)
+        order, sorted_cell = key % n, key // n
+    else:
+        order = jnp.argsort(cell, stable=True).astype(jnp.int32)
+        sorted_cell = cell[order]
     # Cell starts by binary search in the sorted ids (a cumsum of the counts is quadratic on XLA's CPU backend).
-    bounds = jnp.searchsorted(cell[order], jnp.arange(n_cells + 2, dtype=jnp.int32)).astype(jnp.int32)
+    bounds = jnp.searchsorted(sorted_cell, jnp.arange(n_cells + 2, dtype=jnp.int32)).astype(jnp.int32)
     starts = bounds[:-1]
     counts = bounds[1:] - bounds[:-1]
     return ix, iy, order, starts, counts

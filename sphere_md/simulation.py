@@ -234,14 +234,16 @@ def scan_records(carry: SimCarry, params: Params, dt, t_start, *, integrator: st
                 fault_step=jnp.where(first, (c.step + 1).astype(jnp.int32), c.fault_step),
                 fault_disk=jnp.where(first, disk, c.fault_disk))
             frozen = new.fault > 0
-            # Keep the last good state once faulted (the record then shows it, the host cuts it off).  A cond,
-            # not an element-wise select: XLA's CPU backend would recompute each new leaf's whole producer
-            # chain (the kick, the forces' sum) inside the select; under vmap the cond becomes that select.
-            integ_state, step_count, dissipated, injected = jax.lax.cond(
-                frozen, lambda: (c.integrator, c.step, c.dissipated, c.injected),
-                lambda: (new.integrator, new.step, new.dissipated, new.injected))
-            new = dataclasses.replace(new, integrator=integ_state, step=step_count, dissipated=dissipated,
-                                      injected=injected)
+            # Keep the last good state once faulted (the record then shows it, the host cuts it off).  A select
+            # per leaf: 0.06-0.12 ms a step faster than a lax.cond at N = 16 000 (the cond copied the (N, 3)
+            # leaves into its output buffers every step); under vmap a cond would become this select anyway.
+            def keep(old, fresh):
+                return jnp.where(frozen, old, fresh)
+
+            new = dataclasses.replace(
+                new, integrator=jax.tree_util.tree_map(keep, c.integrator, new.integrator),
+                step=keep(c.step, new.step), dissipated=jax.tree_util.tree_map(keep, c.dissipated, new.dissipated),
+                injected=jax.tree_util.tree_map(keep, c.injected, new.injected))
         if nbrs is not None:
             # After the guard's freeze: a frozen step moved nothing, so it cannot flag the list.
             after = positions_of(integ, new.integrator, params)
