@@ -26,8 +26,8 @@ cells (``cell_capacity`` slots each) -> exact geodesic-distance filter (:func:`s
 with cutoff = d_max + skin -> a dense (N, K) index array, fill value N (jax-md's Dense convention), in cell
 order; each pair appears in both rows (a full, symmetric list).  From it, the half list: every unordered pair
 once, (pair_i, pair_j) with i < j, in row order, padded with N to the static ``max_pairs``; the pair loop runs
-over it (one law evaluation per pair, both disks' forces scattered with segment sums: measured 2.4x faster
-than the dense rows at N = 16 000, whose K is the largest row count, about twice the mean).  The
+over it (one law evaluation per pair, both disks' forces scattered into one (N, 3) buffer: measured 2.4x
+faster than the dense rows at N = 16 000, whose K is the largest row count, about twice the mean).  The
 ``overflow`` flag is set (and stays set) when a cell holds more than ``cell_capacity`` disks, a disk has more
 than K neighbours, there are more than ``max_pairs`` pairs, or the grid is too fine for the band: the caller
 MUST check it after a chunk of steps and, if set, re-allocate (:func:`reallocate`) and redo the chunk.  Pairs
@@ -548,7 +548,9 @@ def neighbor_pairs(pos, vel, active, diameter, mass, params: Params, idx, frames
     ``idx`` is a :class:`NeighborList` (its half list ``pair_i``, ``pair_j`` is used) or a dense symmetric
     (N, K) index array with fill value N (its half list is then made here, with N K slots).  Each unordered pair
     is evaluated once by :func:`sphere_md.forces.contact_pair_forces`; the two disks' forces are summed
-    per disk with segment sums, and the pair's dissipative power comes out whole (no partner lookup).
+    per disk by scatter-adds, and the pair's dissipative power comes out whole (no partner lookup).  The
+    per-pair constants come from the list's :class:`PairTable` when it has one (the run loop's), else they
+    are made here.
     Padding slots and inactive disks are masked.
 
     Returns (force (N, 3) [m g], dissipated power (-sum of the dissipative forces' power), elastic energy
