@@ -408,10 +408,12 @@ def check_step(nbrs: NeighborList, before, after, active, params: Params) -> Nei
     ``after`` are the positions of the force evaluation of the step that went from ``before`` to ``after``
     with this list; further than skin / 2, a pair that is not in the list could have touched (module
     docstring), and the caller redoes the chunk with :func:`reallocate`, which widens the skin to cover
-    ``max_step`` (the largest displacement within one step, ``before`` to ``after``, kept here).
+    ``max_step`` (the largest displacement within one step, ``before`` to ``after``, kept here).  The limit is
+    moved inward by 1e-3 of itself (1.5e-4 d at the default skin): Gear evaluates the forces at its predicted
+    positions, which its corrector then moves by O(dt^2) times the change of the acceleration (~1e-7 d).
     """
     moved2 = jnp.where(active, _squared_chord(nbrs.reference, after, params), 0.0)
-    limit2 = _chord_threshold(params, VALID_FRACTION * nbrs.skin, after.dtype, widen=False)
+    limit2 = _chord_threshold(params, VALID_FRACTION * (1.0 - 1e-3) * nbrs.skin, after.dtype, widen=False)
     step2 = jnp.where(active, _squared_chord(before, after, params), 0.0)
     scale = 1.0 if params.flat else params.radius
     step = scale * jnp.sqrt(jnp.max(step2, initial=0.0))
