@@ -92,6 +92,7 @@ class PairTable:
     """What the pair loop needs of each half-list slot besides positions and velocities (per system).
 
     i, j               (P,) int32: pair_i, pair_j with the padding N replaced by the self pair (N-1, N-1)
+                       (s = 0, masked, finite gradients; i stays sorted, as the scatter-add is told)
     mask               (P,) bool: a real pair of two active disks
     contact_diameter   (P,) d_ij = (d_i + d_j) / 2 [d]
     effective_mass     (P,) m_e = 2 m_i m_j / (m_i + m_j) [m]
@@ -460,8 +461,7 @@ def _fresh(pos, active, params, cutoff, skin, grid, cell_capacity, max_neighbors
             pair_j=jnp.full((max_pairs,), n, jnp.int32), reference=p, active=a, cutoff=cutoff.astype(p.dtype),
             skin=skin.astype(p.dtype), overflow=jnp.asarray(False), n_builds=zero, max_occupancy=zero,
             max_count=zero, max_pair_count=zero, max_step=jnp.zeros((), p.dtype), table=None,
-            cell_capacity=cell_capacity,
-            grid=grid)
+            cell_capacity=cell_capacity, grid=grid)
         return rebuild(nbrs, p, a, q)
 
     return _maybe_vmap(one, batched)(pos, active, params)

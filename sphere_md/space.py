@@ -79,7 +79,9 @@ def _arctan2_jvp(primals, tangents):
 # terms are below 2e-18 (relative), so both are exact to float64 round-off there.
 _SIN_TAYLOR = tuple((-1) ** k / math.factorial(2 * k + 1) for k in range(10))
 _COS_TAYLOR = tuple((-1) ** k / math.factorial(2 * k) for k in range(10))
-_SINCOS_POLY_LIMIT = math.pi / 4
+# pi/2 in two parts (Cody-Waite): the first has 33 significant bits, so k * _PIO2_HIGH is exact for |k| < 2^20.
+_PIO2_HIGH = 1.5707963267341256
+_PIO2_LOW = 6.077100506506192e-11
 
 
 def _horner(coefficients, z):
@@ -95,19 +97,18 @@ def sincos(x):
 
     Why not jnp.cos and jnp.sin: XLA's CPU backend evaluates them as ~2.6 ns library calls and does not count
     them as expensive, so its fusion recomputes them in every consumer: the geodesic drift's nine outputs each
-    paid two of them (0.56 ms of the step at N = 16 000).  The drift angles are |v| dt / R, tiny, so the
-    Taylor series of both to x^18 (exact to float64 round-off for |x| <= pi/4) is used, as cheap element-wise
-    arithmetic; if any |x| exceeds pi/4 (only for absurd steps) a ``lax.cond`` takes jnp.cos / jnp.sin for
-    the whole array instead.
+    paid two of them (0.56 ms of the step at N = 16 000).  Branch-free: r = x - k pi/2 with k = round(2x / pi)
+    (pi/2 in two parts), |r| <= pi/4, the Taylor series of cos r and sin r to r^18 (exact to float64
+    round-off there), then the quadrant k mod 4.  The drift angles |v| dt / R are tiny, so k = 0 and r = x.
     """
-    def polynomial():
-        z = x * x
-        return _horner(_COS_TAYLOR, z), x * _horner(_SIN_TAYLOR, z)
-
-    if x.size == 0:
-        return jnp.cos(x), jnp.sin(x)
-    small = jnp.max(jnp.abs(x)) <= _SINCOS_POLY_LIMIT
-    return jax.lax.cond(small, polynomial, lambda: (jnp.cos(x), jnp.sin(x)))
+    k = jnp.round(x * (2.0 / math.pi))
+    r = (x - k * _PIO2_HIGH) - k * _PIO2_LOW
+    z = r * r
+    cos_r, sin_r = _horner(_COS_TAYLOR, z), r * _horner(_SIN_TAYLOR, z)
+    quadrant = k - 4.0 * jnp.floor(0.25 * k)
+    cos_x = jnp.where(quadrant == 0, cos_r, jnp.where(quadrant == 1, -sin_r, jnp.where(quadrant == 2, -cos_r, sin_r)))
+    sin_x = jnp.where(quadrant == 0, sin_r, jnp.where(quadrant == 1, cos_r, jnp.where(quadrant == 2, -sin_r, -cos_r)))
+    return cos_x, sin_x
 
 
 @sincos.defjvp

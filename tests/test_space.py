@@ -311,9 +311,9 @@ def test_vectorised_arctan2_equals_numpy_and_has_the_analytic_derivative():
     assert jax.grad(arctan2, argnums=(0, 1))(0.0, 0.0) == (0.0, 0.0)
 
 
-def test_polynomial_sincos_equals_numpy_and_falls_back_for_large_angles():
-    """space.sincos (the Taylor series on |x| <= pi/4, jnp.cos / jnp.sin beyond): numpy's values to 1 ulp over
-    the drift's range, exact values for angles beyond pi/4 (the fallback), and the derivative (-sin, cos)."""
+def test_polynomial_sincos_equals_numpy_also_for_large_angles():
+    """space.sincos (the Taylor series after the reduction by k pi/2): numpy's values to 1 ulp over the drift's
+    range, to 1e-15 for angles up to 40 rad (the reduction), and the derivative (-sin, cos)."""
     from sphere_md.space import sincos
 
     rng = np.random.default_rng(4)
@@ -321,7 +321,7 @@ def test_polynomial_sincos_equals_numpy_and_falls_back_for_large_angles():
     cos_x, sin_x = (np.asarray(v) for v in jax.jit(sincos)(jnp.asarray(x)))
     np.testing.assert_allclose(cos_x, np.cos(x), rtol=3e-16, atol=0)
     np.testing.assert_allclose(sin_x, np.sin(x), rtol=3e-16, atol=1e-300)
-    large = np.array([0.1, 1.0, -2.5, 40.0])
+    large = np.array([0.1, 1.0, -2.5, 3.0, 40.0, -100.0])
     for got, want in zip(jax.jit(sincos)(jnp.asarray(large)), (np.cos(large), np.sin(large)), strict=True):
         np.testing.assert_allclose(np.asarray(got), want, rtol=1e-15)
     d_cos = jax.vmap(jax.grad(lambda v: sincos(v)[0]))(jnp.asarray(x[:50]))
