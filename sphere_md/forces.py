@@ -66,6 +66,12 @@ class Interactions(NamedTuple):
     spring_removed: jnp.ndarray | None = None
 
 
+def pair_constants(diam_i, diam_j, mass_i, mass_j):
+    """(d_ij, m_e) of pairs: the contact distance (d_i + d_j) / 2 [d] and the effective mass
+    2 m_i m_j / (m_i + m_j) [m] (module docstring)."""
+    return 0.5 * (diam_i + diam_j), 2.0 * mass_i * mass_j / (mass_i + mass_j)
+
+
 def contact_pair_terms(pos_i, pos_j, vel_i, vel_j, diam_i, diam_j, mass_i, mass_j, pair_mask, params: Params,
                        frames_i=None, frames_j=None):
     """The disk-disk law for a batch of (i, j) rows, broadcast over leading axes.
@@ -76,8 +82,7 @@ def contact_pair_terms(pos_i, pos_j, vel_i, vel_j, diam_i, diam_j, mass_i, mass_
     ``frames_*`` = (e_theta, e_phi) are needed only for the frame-difference ablation.
     """
     s, t_ij, t_ji, b = pair_geometry(pos_i, pos_j, params.radius, params.flat)
-    d_ij = 0.5 * (diam_i + diam_j)
-    m_e = 2.0 * mass_i * mass_j / (mass_i + mass_j)
+    d_ij, m_e = pair_constants(diam_i, diam_j, mass_i, mass_j)
     overlap = d_ij - s
     touching = pair_mask & (overlap > 0)
 
@@ -103,7 +108,7 @@ def contact_pair_terms(pos_i, pos_j, vel_i, vel_j, diam_i, diam_j, mass_i, mass_
 
 
 def contact_pair_forces(pos_i, pos_j, vel_i, vel_j, diam_i, diam_j, mass_i, mass_j, pair_mask, params: Params,
-                        frames_i=None, frames_j=None, spin=None, pair_constants=None):
+                        frames_i=None, frames_j=None, spin=None, constants=None):
     """The disk-disk law evaluated once per unordered pair (i, j), for both disks (the half-list pair loop).
 
     The same law as :func:`contact_pair_terms` (module docstring), with one geometry evaluation for the pair:
@@ -123,8 +128,8 @@ def contact_pair_forces(pos_i, pos_j, vel_i, vel_j, diam_i, diam_j, mass_i, mass
     the spins, the energy the springs', and three outputs follow: torque (the same on both disks), xi after
     the step, spring energy removed by resets.
 
-    ``pair_constants`` = (d_ij, m_e) of each pair, precomputed (then diam_* and mass_* are not used): the
-    neighbor list keeps them between rebuilds (:class:`sphere_md.neighbors.PairTable`).
+    ``constants`` = (d_ij, m_e) of each pair (:func:`pair_constants`), precomputed (then diam_* and mass_* are
+    not used): the neighbor list keeps them between rebuilds (:class:`sphere_md.neighbors.PairTable`).
     """
     if params.ablation == "frame-difference" and not params.flat and spin is None:
         force_i, power_i, energy, touching, ratio = contact_pair_terms(
@@ -133,11 +138,7 @@ def contact_pair_forces(pos_i, pos_j, vel_i, vel_j, diam_i, diam_j, mass_i, mass
             pos_j, pos_i, vel_j, vel_i, diam_j, diam_i, mass_j, mass_i, pair_mask, params, frames_j, frames_i)
         return force_i, force_j, power_i + power_j, energy, touching, ratio
     s, t_ij, t_ji, b = pair_geometry(pos_i, pos_j, params.radius, params.flat)
-    if pair_constants is None:
-        d_ij = 0.5 * (diam_i + diam_j)
-        m_e = 2.0 * mass_i * mass_j / (mass_i + mass_j)
-    else:
-        d_ij, m_e = pair_constants
+    d_ij, m_e = pair_constants(diam_i, diam_j, mass_i, mass_j) if constants is None else constants
     overlap = d_ij - s
     touching = pair_mask & (overlap > 0)
     s_dot = -jnp.sum(vel_i * t_ij, -1) - jnp.sum(vel_j * t_ji, -1)

@@ -72,7 +72,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from sphere_md._pytree import dataclass, static_field
-from sphere_md.forces import _deepest, contact_pair_forces
+from sphere_md.forces import _deepest, contact_pair_forces, pair_constants
 from sphere_md.params import Params, theta_bounds
 from sphere_md.space import arctan2
 
@@ -117,9 +117,7 @@ def pair_table(pair_i, pair_j, active, diameter, mass) -> PairTable:
     valid = pair_i < n
     i = jnp.where(valid, pair_i, n - 1)
     j = jnp.where(valid, pair_j, n - 1)
-    mass_i, mass_j = mass[i], mass[j]
-    return PairTable(i, j, valid & active[i] & active[j], 0.5 * (diameter[i] + diameter[j]),
-                     2.0 * mass_i * mass_j / (mass_i + mass_j))
+    return PairTable(i, j, valid & active[i] & active[j], *pair_constants(diameter[i], diameter[j], mass[i], mass[j]))
 
 
 @dataclass
@@ -581,7 +579,7 @@ def neighbor_pairs(pos, vel, active, diameter, mass, params: Params, idx, frames
         spin_pairs = (omega[i], omega[j], v_half[i], v_half[j], omega_half[i], omega_half[j], xi, dt)
     if frames is None:
         terms = contact_pair_forces(pos[i], pos[j], vel[i], vel[j], None, None, None, None, pair_mask, params,
-                                    spin=spin_pairs, pair_constants=(table.contact_diameter, table.effective_mass))
+                                    spin=spin_pairs, constants=(table.contact_diameter, table.effective_mass))
     else:   # the frame-difference ablation evaluates the law from each end, with the disks' own values
         terms = contact_pair_forces(pos[i], pos[j], vel[i], vel[j], diameter[i], diameter[j], mass[i], mass[j],
                                     pair_mask, params, fi, fj, spin_pairs)
