@@ -23,9 +23,19 @@ reproduce: $(STAMP)
 reproduce-full: $(STAMP)
 	$(BIN)/sphere-md reproduce --out reproduce_full
 
+# The tests run in three pytest processes (by file name): jaxlib 0.10.1 segfaulted now and then inside
+# compilation or the persistent-cache write after ~150 tests in one process (docs/results/performance.md).
+TESTS := $(sort $(wildcard tests/test_*.py))
+TESTS_1 := $(filter tests/test_a% tests/test_b% tests/test_c% tests/test_d% tests/test_e% tests/test_f% \
+	tests/test_g% tests/test_h% tests/test_i% tests/test_j% tests/test_k% tests/test_l% tests/test_m%,$(TESTS))
+TESTS_2 := $(filter tests/test_n% tests/test_o% tests/test_p% tests/test_q% tests/test_r%,$(TESTS))
+TESTS_3 := $(filter-out $(TESTS_1) $(TESTS_2),$(TESTS))
+
 test: $(STAMP)
 	$(BIN)/ruff check sphere_md tests experiments benchmarks
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q $(TESTS_1)
+	$(BIN)/python -m pytest -q $(TESTS_2)
+	$(BIN)/python -m pytest -q $(TESTS_3)
 
 lint: $(STAMP)
 	$(BIN)/ruff check sphere_md tests experiments benchmarks

@@ -227,6 +227,54 @@ def _deepest(ratio, n, rows=None):
     return jnp.maximum(largest, 0.0), disk.astype(jnp.int32)
 
 
+def deepest_contact(pos, active, diameter, params: Params, neighbors=None):
+    """(max overlap ratio delta / d_ij over the touching pairs, the disk of that pair) at ``pos``: the values
+    :func:`interactions` reports as max_overlap_ratio / max_overlap_disk (same pair order, same tie rule), from
+    the geometry alone, for the run-time guard to name the disk only at a fault.
+
+    ``neighbors``: None (all pairs) or a :class:`sphere_md.neighbors.NeighborList` valid at ``pos`` (its table
+    when it has one: a contact list holds every touching pair, in the half list's order).
+    """
+    n = pos.shape[0]
+    if neighbors is None:
+        s = pair_geometry(pos[:, None, :], pos[None, :, :], params.radius, params.flat)[0]
+        d_ij = 0.5 * (diameter[:, None] + diameter[None, :])
+        mask = active[:, None] & active[None, :] & ~jnp.eye(n, dtype=bool)
+        rows = None
+    else:
+        from sphere_md.neighbors import pair_table  # neighbors builds on this module
+
+        table = neighbors.table
+        if table is None:
+            table = pair_table(neighbors.pair_i, neighbors.pair_j, active, diameter, diameter)
+        s = pair_geometry(pos[table.i], pos[table.j], params.radius, params.flat)[0]
+        d_ij, mask, rows = table.contact_diameter, table.mask, table.i
+    overlap = d_ij - s
+    ratio = jnp.where(mask & (overlap > 0), overlap / d_ij, 0.0)
+    if neighbors is None:
+        ratio = jnp.triu(ratio, 1).reshape(-1)
+    return _deepest(ratio, n, rows)
+
+
+def outside_band(pos, active, params: Params, t):
+    """Per disk, whether its centre is outside the band at time t (a wall gap < 0 in :func:`wall_terms`).
+
+    Without the polar angle: theta < theta_top <=> z > cos(theta_top) and theta > theta_bot(t) <=>
+    z < cos(theta_bot(t)) for the unit normals (cos decreases on [0, pi]); on the strip y > R L or
+    y < -R (L + offset).  A few ulps from the angle test at the parallels, where a disk is already half way
+    into the wall's spring.
+    """
+    theta_top, theta_bot = theta_bounds(params)
+    offset, _ = wall_drive(params, t)
+    if params.flat:
+        y = pos[..., 1]
+        out = (y > params.radius * (jnp.pi / 2 - theta_top)) | (y < params.radius * (jnp.pi / 2 - theta_bot - offset))
+    else:
+        z = pos[..., 2]
+        out = (z > jnp.cos(theta_top)) | (z < jnp.cos(jnp.minimum(theta_bot + offset, jnp.pi)))
+    return active & out
+
+
 def wall_drive(params: Params, t):
     """Bottom-wall offset and speed along e_theta: (A/R) sin(2 pi f t) [rad], 2 pi f A cos(2 pi f t) [d/time]."""
     omega = 2.0 * jnp.pi * params.drive_frequency

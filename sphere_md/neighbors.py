@@ -48,6 +48,22 @@ drift and the force evaluation; updating at the start of the step costs this all
 than the textbook rule in ballistic motion, where the previous allowance of a quarter of the skin cost 2x.)
 Inactive disks are put in a sentinel cell: they are no one's candidate and their rows are empty.
 
+The contact list (the run loop's pair loop).  Most half-list pairs are not touching (at N = 16 000 in the
+benchmark's state: 31 000 pairs closer than 1.3 d, 2 300 touching, 20 000 closer than 1.075 d), and a vectorised
+law costs the same for every slot.  So the run loop evaluates the law over a second, shorter list: the half-list
+pairs closer than d_ij + s at its own build, s = CONTACT_FRACTION skin (1/4), compacted in row order into
+``contact_capacity`` slots (:func:`contact_table`, kept as the list's :class:`PairTable` with its build positions
+as ``reference``).  It holds every touching pair at a force evaluation if (1) every disk is within s / 2 of the
+contact list's build (a pair touching now was closer than d_ij + s then) and (2) at that build every disk was
+within (skin - s) / 2 of the list's own build (so such a pair, closer than d_max + skin - s + s at the list's
+build, is in the half list).  :func:`update` keeps both: it remakes the contact list alone from the half list
+(~1 ms at N = 16 000, against ~12 ms for the whole list) when a disk has moved 3/8 s since its build, and the
+whole list as well when some disk is then beyond 3/8 skin = (skin - s) / 2 of the list's build (s <= skin / 4
+makes the two bounds meet); :func:`check_step` checks (1) after every step, which implies the list's own skin / 2
+invariant.  The step allowance is then s / 8 (0.009 d at the default skin) and :func:`reallocate` widens the skin
+to 32 times a step that exceeded it.  The model with spin keeps its tangential springs per half-list slot and
+runs over the half list.
+
 Under ``jax.vmap`` a ``lax.cond`` with a batched predicate runs both branches (a rebuild every step).  Pass
 ``axis_name`` (the one given to ``jax.vmap``) to :func:`update`: the members then agree (any member moved too
 far -> all rebuild) and the predicate is unbatched, so a step costs only the displacement check.  Capacities
@@ -85,6 +101,12 @@ VALID_FRACTION = 0.5
 # when a disk has moved VALID_FRACTION - STEP_ALLOWANCE = 3/8 of the skin (see the module docstring).
 STEP_ALLOWANCE = 0.125
 REBUILD_FRACTION = VALID_FRACTION - STEP_ALLOWANCE
+# The contact list's skin, as a fraction of the list's skin: at most 1/4, so that a contact list built while the
+# list is still valid (every disk within 3/8 skin of the list's build) only looks for pairs the list holds.
+CONTACT_FRACTION = 0.25
+# Measured capacities (pair and contact slots) are rounded up to a multiple of this: XLA's CPU loops over an odd
+# number of slots ran 1.5x slower (2.21 against 1.43 ms a step at N = 16 000 with 25 623 against 25 624 slots).
+SLOT_ALIGNMENT = 64
 
 
 @dataclass
@@ -96,6 +118,9 @@ class PairTable:
     mask               (P,) bool: a real pair of two active disks
     contact_diameter   (P,) d_ij = (d_i + d_j) / 2 [d]
     effective_mass     (P,) m_e = 2 m_i m_j / (m_i + m_j) [m]
+    reference          None for the whole half list; for a contact list (:func:`contact_table`: the slots are
+                       then the half-list pairs closer than d_ij + contact skin at the build, compacted), the
+                       positions (N, 3) of that build
 
     It changes only when the list is rebuilt, so the run loop makes it in the rebuild (:func:`update` with
     ``statics=``) instead of every step: at N = 16 000 these gathers, selects and the division are ~0.3 ms of a
@@ -109,15 +134,42 @@ class PairTable:
     mask: jnp.ndarray
     contact_diameter: jnp.ndarray
     effective_mass: jnp.ndarray
+    reference: jnp.ndarray | None = None
 
 
-def pair_table(pair_i, pair_j, active, diameter, mass) -> PairTable:
+def pair_table(pair_i, pair_j, active, diameter, mass, reference=None) -> PairTable:
     """The :class:`PairTable` of a half list (padded with N) for these disks."""
     n = active.shape[0]
     valid = pair_i < n
     i = jnp.where(valid, pair_i, n - 1)
     j = jnp.where(valid, pair_j, n - 1)
-    return PairTable(i, j, valid & active[i] & active[j], *pair_constants(diameter[i], diameter[j], mass[i], mass[j]))
+    return PairTable(i, j, valid & active[i] & active[j], *pair_constants(diameter[i], diameter[j], mass[i], mass[j]),
+                     reference)
+
+
+def contact_table(pair_i, pair_j, pos, active, diameter, mass, params: Params, skin, capacity: int):
+    """(table, count): the contact list, the half-list pairs closer than d_ij + ``skin`` at ``pos`` [d].
+
+    The pairs of (pair_i, pair_j) whose geodesic distance (by the monotone chord test, widened by round-off) is
+    below d_ij + skin, both disks active, compacted in row order (so i stays sorted and the first deepest pair
+    is the same as in the half list) into ``capacity`` slots padded with N; ``count`` is the number of such
+    pairs (more than ``capacity``: the excess is dropped and the caller flags an overflow).  The table keeps
+    ``pos`` as its reference: it holds every contact while each disk stays within skin / 2 of it, provided
+    the half list held every pair closer than d_max + skin at ``pos`` (module docstring).
+    """
+    n = pos.shape[0]
+    valid = pair_i < n
+    i = jnp.where(valid, pair_i, n - 1)
+    j = jnp.where(valid, pair_j, n - 1)
+    reach = 0.5 * (diameter[i] + diameter[j]) + skin
+    near = (valid & active[i] & active[j]
+            & (_squared_chord(pos[i], pos[j], params) < _chord_threshold(params, reach, pos.dtype)))
+    count = jnp.sum(near, dtype=jnp.int32)
+    slot = jnp.where(near, jnp.cumsum(near, dtype=jnp.int32) - 1, capacity)
+    fill = jnp.full((capacity,), n, jnp.int32)
+    near_i = fill.at[slot].set(pair_i, mode="drop")
+    near_j = fill.at[slot].set(pair_j, mode="drop")
+    return pair_table(near_i, near_j, active, diameter, mass, reference=pos), count
 
 
 @dataclass
@@ -140,10 +192,15 @@ class NeighborList:
     max_pair_count the largest number of pairs seen at any build (exact unless a cell or a row overflowed)
     max_step       the largest displacement of a disk within one step seen by :func:`check_step` [d] (R times the
                    chord of the unit normals on the sphere, <= the geodesic; the distance on the strip)
-    table          the :class:`PairTable` of the half list for the run's disks, or None (inside the run loop
-                   only: :func:`sphere_md.simulation.scan_records` makes it at each rebuild and drops it at the end)
+    max_contact_count  the largest number of contact-list pairs seen at any build of one (exact unless the half
+                   list overflowed)
+    n_contact_builds   number of contact-list builds since allocation (int32; each build of the list makes one)
+    table          the :class:`PairTable` the pair loop runs over, or None (inside the run loop only:
+                   :func:`sphere_md.simulation.scan_records` makes it at each rebuild and drops it at the end):
+                   the contact list when ``contact_capacity`` > 0 and the model has no spin, else the half list
     cell_capacity  static: slots per cell
     grid           static: (nx, ny), cells across the band (theta) and along it (phi)
+    contact_capacity   static: slots of the contact list (0: the run loop's pair loop runs over the half list)
     """
 
     idx: jnp.ndarray
@@ -159,9 +216,12 @@ class NeighborList:
     max_count: jnp.ndarray
     max_pair_count: jnp.ndarray
     max_step: jnp.ndarray
+    max_contact_count: jnp.ndarray
+    n_contact_builds: jnp.ndarray
     table: PairTable | None = None
     cell_capacity: int = static_field(default=1)
     grid: tuple = static_field(default=(1, 1))
+    contact_capacity: int = static_field(default=0)
 
     @property
     def max_neighbors(self) -> int:
@@ -173,8 +233,23 @@ class NeighborList:
         """P, the static number of slots of the half list."""
         return self.pair_i.shape[-1]
 
+    @property
+    def contact_skin(self):
+        """The contact list's skin, CONTACT_FRACTION of the list's [d]."""
+        return CONTACT_FRACTION * self.skin
+
+    @property
+    def in_contact_mode(self) -> bool:
+        """Whether the list carries a contact list (its table has a reference): what the run loop's rules follow."""
+        return self.table is not None and self.table.reference is not None
+
 
 # --- the chart and the cells -----------------------------------------------------------------------------
+
+def _aligned(slots: int) -> int:
+    """``slots`` rounded up to a multiple of SLOT_ALIGNMENT."""
+    return -(-slots // SLOT_ALIGNMENT) * SLOT_ALIGNMENT
+
 
 def _chart_margin_sin(params: Params, cutoff):
     """sin(theta_min') with theta_min' = theta_top - cutoff / R (clamped at the pole): the chart's phi scale."""
@@ -373,11 +448,35 @@ def rebuild(nbrs: NeighborList, pos, active, params: Params, statics=None) -> Ne
     """
     idx, pair_i, pair_j, overflow, occupancy, count, pair_count = _build(
         pos, active, params, nbrs.cutoff, nbrs.grid, nbrs.cell_capacity, nbrs.max_neighbors, nbrs.max_pairs)
-    table = None if statics is None else pair_table(pair_i, pair_j, active, *statics)
-    return NeighborList(idx, pair_i, pair_j, pos, active, nbrs.cutoff, nbrs.skin, nbrs.overflow | overflow,
+    nbrs = NeighborList(idx, pair_i, pair_j, pos, active, nbrs.cutoff, nbrs.skin, nbrs.overflow | overflow,
                         nbrs.n_builds + 1, jnp.maximum(nbrs.max_occupancy, occupancy),
                         jnp.maximum(nbrs.max_count, count), jnp.maximum(nbrs.max_pair_count, pair_count),
-                        nbrs.max_step, table, nbrs.cell_capacity, nbrs.grid)
+                        nbrs.max_step, nbrs.max_contact_count, nbrs.n_contact_builds, None, nbrs.cell_capacity, nbrs.grid,
+                        nbrs.contact_capacity)
+    if statics is None:
+        return nbrs
+    if uses_contacts(nbrs, params):
+        return rebuild_contacts(nbrs, pos, active, params, statics)
+    return dataclasses.replace(nbrs, table=pair_table(pair_i, pair_j, active, *statics))
+
+
+def uses_contacts(nbrs: NeighborList, params: Params) -> bool:
+    """Whether the run loop's pair loop runs over a contact list (static): a contact capacity and no spin (the
+    model with spin keeps its tangential springs per half-list slot)."""
+    return nbrs.contact_capacity > 0 and not params.spin
+
+
+def rebuild_contacts(nbrs: NeighborList, pos, active, params: Params, statics) -> NeighborList:
+    """The list with its contact list rebuilt at ``pos`` from its half list (``statics`` = (diameter, mass)).
+
+    The half list must hold every pair closer than d_max + skin (1 - CONTACT_FRACTION) at ``pos``: true while
+    every disk is within 3/8 skin of the list's build (module docstring).
+    """
+    table, count = contact_table(nbrs.pair_i, nbrs.pair_j, pos, active, *statics, params, nbrs.contact_skin,
+                                 nbrs.contact_capacity)
+    return dataclasses.replace(nbrs, table=table, overflow=nbrs.overflow | (count > nbrs.contact_capacity),
+                               max_contact_count=jnp.maximum(nbrs.max_contact_count, count),
+                               n_contact_builds=nbrs.n_contact_builds + 1)
 
 
 def needs_rebuild(nbrs: NeighborList, pos, active, params: Params):
@@ -395,14 +494,33 @@ def update(nbrs: NeighborList, pos, active, params: Params, axis_name=None, stat
     then rebuild together and the cond stays a real branch (see the module docstring).  ``statics`` =
     (diameter, mass): a rebuild remakes the :class:`PairTable` (give it when ``nbrs`` has one).
     """
-    need = needs_rebuild(nbrs, pos, active, params)
-    if axis_name is not None:
-        need = jax.lax.psum(need.astype(jnp.int32), axis_name) > 0
-    return jax.lax.cond(need, lambda: rebuild(nbrs, pos, active, params, statics), lambda: nbrs)
+    def agreed(need):
+        return need if axis_name is None else jax.lax.psum(need.astype(jnp.int32), axis_name) > 0
+
+    if not nbrs.in_contact_mode:
+        return jax.lax.cond(agreed(needs_rebuild(nbrs, pos, active, params)),
+                            lambda: rebuild(nbrs, pos, active, params, statics), lambda: nbrs)
+
+    def refresh():
+        # The whole list only when it needs it; else the contact list alone, from the list's pairs.
+        return jax.lax.cond(agreed(needs_rebuild(nbrs, pos, active, params)),
+                            lambda: rebuild(nbrs, pos, active, params, statics),
+                            lambda: rebuild_contacts(nbrs, pos, active, params, statics))
+
+    return jax.lax.cond(agreed(needs_contact_rebuild(nbrs, pos, active, params)), refresh, lambda: nbrs)
+
+
+def needs_contact_rebuild(nbrs: NeighborList, pos, active, params: Params):
+    """True when an active disk has moved more than 3/8 contact skin since the contact list's build, or the mask
+    changed (the list must have a contact list)."""
+    moved2 = _squared_chord(nbrs.table.reference, pos, params)
+    limit2 = _chord_threshold(params, REBUILD_FRACTION * nbrs.contact_skin, pos.dtype, widen=False)
+    return jnp.any(active & (moved2 > limit2)) | jnp.any(active != nbrs.active)
 
 
 def check_step(nbrs: NeighborList, before, after, active, params: Params) -> NeighborList:
-    """Flag ``overflow`` if an active disk is further than skin / 2 from its reference position at ``after``.
+    """Flag ``overflow`` if an active disk is further than skin / 2 from its reference position at ``after``
+    (with a contact list: contact skin / 2 from the contact list's build, module docstring).
 
     ``after`` are the positions of the force evaluation of the step that went from ``before`` to ``after``
     with this list; further than skin / 2, a pair that is not in the list could have touched (module
@@ -411,8 +529,12 @@ def check_step(nbrs: NeighborList, before, after, active, params: Params) -> Nei
     moved inward by 1e-3 of itself (1.5e-4 d at the default skin): Gear evaluates the forces at its predicted
     positions, which its corrector then moves by O(dt^2) times the change of the acceleration (~1e-7 d).
     """
-    moved2 = jnp.where(active, _squared_chord(nbrs.reference, after, params), 0.0)
-    limit2 = _chord_threshold(params, VALID_FRACTION * (1.0 - 1e-3) * nbrs.skin, after.dtype, widen=False)
+    reference, skin = nbrs.reference, nbrs.skin
+    if nbrs.in_contact_mode:
+        # The contact list's invariant (module docstring); the list's own follows from it.
+        reference, skin = nbrs.table.reference, nbrs.contact_skin
+    moved2 = jnp.where(active, _squared_chord(reference, after, params), 0.0)
+    limit2 = _chord_threshold(params, VALID_FRACTION * (1.0 - 1e-3) * skin, after.dtype, widen=False)
     step2 = jnp.where(active, _squared_chord(before, after, params), 0.0)
     scale = 1.0 if params.flat else params.radius
     step = scale * jnp.sqrt(jnp.max(step2, initial=0.0))
@@ -458,16 +580,26 @@ def _fresh(pos, active, params, cutoff, skin, grid, cell_capacity, max_neighbors
             idx=jnp.full((n, max_neighbors), n, jnp.int32), pair_i=jnp.full((max_pairs,), n, jnp.int32),
             pair_j=jnp.full((max_pairs,), n, jnp.int32), reference=p, active=a, cutoff=cutoff.astype(p.dtype),
             skin=skin.astype(p.dtype), overflow=jnp.asarray(False), n_builds=zero, max_occupancy=zero,
-            max_count=zero, max_pair_count=zero, max_step=jnp.zeros((), p.dtype), table=None,
-            cell_capacity=cell_capacity, grid=grid)
+            max_count=zero, max_pair_count=zero, max_step=jnp.zeros((), p.dtype), max_contact_count=zero,
+            n_contact_builds=zero, table=None, cell_capacity=cell_capacity, grid=grid)
         return rebuild(nbrs, p, a, q)
 
     return _maybe_vmap(one, batched)(pos, active, params)
 
 
+@functools.partial(jax.jit, static_argnames=("batched",))
+def _contact_count(nbrs, pos, active, diameter, params, batched):
+    """The number of contact-list pairs at pos (the pairs of the list ``nbrs`` built there)."""
+    def one(nb, p, a, d, q):
+        return contact_table(nb.pair_i, nb.pair_j, p, a, d, d, q, nb.contact_skin, 1)[1]
+
+    return _maybe_vmap(one, batched)(nbrs, pos, active, diameter, params)
+
+
 def allocate(pos, active, diameter, params: Params, skin: float = 0.3, capacity_multiplier: float = 1.25,
              cell_capacity: int | None = None, max_neighbors: int | None = None, max_pairs: int | None = None,
-             min_cell_capacity: int = 1, min_neighbors: int = 1, min_pairs: int = 1) -> NeighborList:
+             max_contacts: int | None = None, min_cell_capacity: int = 1, min_neighbors: int = 1, min_pairs: int = 1,
+             min_contacts: int = 1) -> NeighborList:
     """A neighbor list for ``pos`` (host side, not jittable: it picks the static capacities).
 
     pos (N, 3), active (N,), diameter (N,) for one system, or with a leading member axis (M, N, ...) for an
@@ -478,7 +610,9 @@ def allocate(pos, active, diameter, params: Params, skin: float = 0.3, capacity_
     explicitly (``cell_capacity``, ``max_neighbors``, ``max_pairs``: e.g. tiny ones to test the overflow
     flag, or those of a checkpoint).  The half list's P is the pair count found times the multiplier (plus N / 16
     at least, so that a resumed run with the stored cell and row capacities rarely redoes its first chunk);
-    its size does not change the results (pairs are in row order, padding adds nothing).
+    its size does not change the results (pairs are in row order, padding adds nothing).  The contact list's
+    capacity likewise: the pairs closer than d_ij + CONTACT_FRACTION skin found, times the multiplier, plus N / 32
+    (``max_contacts=0``: no contact list, the run loop's pair loop runs over the half list).
     """
     pos = jnp.asarray(pos)
     batched = pos.ndim == 3
@@ -505,32 +639,41 @@ def allocate(pos, active, diameter, params: Params, skin: float = 0.3, capacity_
             max_neighbors = min(max(grow(int(np.max(counts))), min_neighbors), stencil_size * cell_capacity)
         if max_pairs is None:
             n = pos.shape[-2]
-            max_pairs = min(max(grow(int(np.max(pairs))) + n // 16, min_pairs), (n * int(max_neighbors)) // 2 + 1)
-    return _fresh(pos, active, params, cutoff_arr, skin_arr, grid, int(cell_capacity), int(max_neighbors),
+            max_pairs = _aligned(min(max(grow(int(np.max(pairs))) + n // 16, min_pairs),
+                                     (n * int(max_neighbors)) // 2 + 1))
+    nbrs = _fresh(pos, active, params, cutoff_arr, skin_arr, grid, int(cell_capacity), int(max_neighbors),
                   int(max_pairs), batched)
+    if max_contacts is None:
+        found = int(np.max(np.asarray(_contact_count(nbrs, pos, jnp.asarray(active), jnp.asarray(diameter, pos.dtype),
+                                                     params, batched)), initial=0))
+        max_contacts = min(_aligned(max(grow(found) + pos.shape[-2] // 32, min_contacts)), int(max_pairs))
+    return dataclasses.replace(nbrs, contact_capacity=int(max_contacts))
 
 
 def reallocate(nbrs: NeighborList, pos, active, diameter, params: Params, capacity_multiplier: float = 1.25,
                skin: float | None = None) -> NeighborList:
     """A larger list after an overflow: capacities from ``pos`` and at least what ``nbrs`` saw, grown.
 
-    Use it to redo a chunk whose list overflowed: the new capacities cover the largest occupancy and neighbour
-    count ``nbrs`` met during the chunk (times ``capacity_multiplier``), so the redo cannot overflow the same way;
-    if a step moved a disk more than the step allowance skin / 8 (``max_step``), the skin grows to 8 max_step
-    times the multiplier.
+    Use it to redo a chunk whose list overflowed: the new capacities cover the largest occupancy, neighbour,
+    pair and contact counts ``nbrs`` met during the chunk (times ``capacity_multiplier``), so the redo cannot
+    overflow the same way; if a step moved a disk more than the step allowance (``max_step`` > skin / 8, or
+    contact skin / 8 when the run loop used a contact list), the skin grows to cover 8 times that step, times
+    the multiplier.  A list without a contact list (``contact_capacity`` 0) gets none again.
     """
     def grow(found):
         found = int(np.max(np.asarray(found)))
         return max(int(math.ceil(found * capacity_multiplier)), found + 1)
 
+    fraction = CONTACT_FRACTION if uses_contacts(nbrs, params) else 1.0
     if skin is None:
         skin = float(np.max(np.asarray(nbrs.skin)))
         moved = float(np.max(np.asarray(nbrs.max_step)))
-        if moved > STEP_ALLOWANCE * skin * (1 - 1e-3):
-            skin = moved / STEP_ALLOWANCE * capacity_multiplier
+        if moved > STEP_ALLOWANCE * fraction * skin * (1 - 1e-3):
+            skin = moved / (STEP_ALLOWANCE * fraction) * capacity_multiplier
     return allocate(pos, active, diameter, params, skin=skin, capacity_multiplier=capacity_multiplier,
+                    max_contacts=None if nbrs.contact_capacity > 0 else 0,
                     min_cell_capacity=grow(nbrs.max_occupancy), min_neighbors=grow(nbrs.max_count),
-                    min_pairs=grow(nbrs.max_pair_count))
+                    min_pairs=grow(nbrs.max_pair_count), min_contacts=grow(nbrs.max_contact_count))
 
 
 def capacity_of(nbrs: NeighborList | None):

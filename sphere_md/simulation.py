@@ -13,7 +13,8 @@ Pairs: ``pairs="all"`` evaluates the contacts over all N^2 pairs; ``pairs="neigh
 list (:mod:`sphere_md.neighbors`) that the carry holds (``SimCarry.neighbors``).  Inside the scan the list is
 updated at the start of every step (rebuilt when a disk has moved more than 3/8 skin since its last build) and
 flagged when a step takes a disk further than skin / 2 from its position at the build, so no contact is ever
-missed.  Every chunk starts with a fresh build at the chunk's positions, so a chunk's result depends only on the
+missed; the law runs over its contact list (the pairs closer than d_ij + skin / 4, remade from the list with
+the same rules at a quarter of the skin) unless the model has spin.  Every chunk starts with a fresh build at the chunk's positions, so a chunk's result depends only on the
 carry (and the list's capacities, which the carry keeps in ``neighbor_capacity``): a run resumed from a
 checkpoint, whose list is rebuilt, stays bitwise equal to the uninterrupted one.  After every chunk the host
 checks the list's overflow flag; if set, the list is re-allocated with larger capacities (or a wider skin) and
@@ -35,7 +36,7 @@ import numpy as np
 
 from sphere_md import neighbors as nl
 from sphere_md._pytree import dataclass
-from sphere_md.forces import interactions
+from sphere_md.forces import deepest_contact, interactions, outside_band
 from sphere_md.integrators import get_integrator
 from sphere_md.integrators.base import positions_of
 from sphere_md.observables import angular_momentum_z, kinetic_energy, kinetic_energy_rotation
@@ -91,18 +92,23 @@ class SimCarry:
 
 
 # SimCarry fields:
-#   neighbor_capacity  (3,) int32: (cell_capacity, max_neighbors, max_pairs) of the neighbor list, zeros for
-#                      all pairs;
+#   neighbor_capacity  (4,) int32: (cell_capacity, max_neighbors, max_pairs, contact_capacity) of the neighbor
+#                      list, zeros for all pairs;
 #                      kept in checkpoints so that a resumed run rebuilds a list of the same shapes
 #   neighbor_skin      the list's skin [d] (0 for all pairs)
 #   neighbors          the NeighborList (None for all pairs); not part of a checkpoint (SimulationResult.carry
 #                      has None here): it is rebuilt from the positions and neighbor_capacity
 
 
+# (cell_capacity, max_neighbors, max_pairs, contact_capacity): the list's static capacities, kept in the carry.
+CAPACITY_FIELDS = 4
+
+
 def _neighbor_fields(neighbors, dtype):
     if neighbors is None:
-        return jnp.zeros((3,), jnp.int32), jnp.zeros((), dtype)
-    return (jnp.array([neighbors.cell_capacity, neighbors.max_neighbors, neighbors.max_pairs], jnp.int32),
+        return jnp.zeros((CAPACITY_FIELDS,), jnp.int32), jnp.zeros((), dtype)
+    return (jnp.array([neighbors.cell_capacity, neighbors.max_neighbors, neighbors.max_pairs,
+                       neighbors.contact_capacity], jnp.int32),
             jnp.asarray(neighbors.skin, dtype))
 
 
@@ -167,22 +173,30 @@ def _embedded(state: State, params: Params):
     return to_embedded(state.theta, state.phi, state.v_theta, state.v_phi, params.radius, params.flat)
 
 
-def _guard(carry: SimCarry, new: SimCarry, info, integrator_state_leaves):
-    """Fault code (0 = fine) and disk index of the step just taken (the disk only matters when code > 0)."""
+def _guard(info, integrator_state_leaves, pos, active, diameter, params: Params, t, neighbors):
+    """Fault code (0 = fine) and disk index of the step just taken (the disk only matters when code > 0).
+
+    ``pos``, ``active``, ``diameter``: the disks after the step, at time ``t``; ``neighbors`` the list the step used.
+    Per step only three scalar reductions run (non-finite leaves, the deepest overlap ratio, a centre outside
+    the band without the polar angle); the disk is searched only at a fault (the cond's other branch).
+    """
     inter = info.interactions
-    # One pass over the per-disk leaves: x * 0 is 0 for a finite x and NaN for an infinite or NaN one, so the
-    # per-disk sum is 0 exactly when every component of that disk is finite.
-    poison = sum(jnp.sum(x * 0, axis=tuple(range(1, x.ndim))) for x in integrator_state_leaves)
-    finite = poison == 0
+    # x * 0 is 0 for a finite x and NaN for an infinite or NaN one.
+    def poison(axis):
+        return sum(jnp.sum(x * 0, axis=axis(x)) for x in integrator_state_leaves)
+
+    finite = poison(lambda x: None) == 0
     deep = inter.max_overlap_ratio > 0.5
-    outside = inter.min_wall_gap < 0.0
-    code = jnp.where(~jnp.all(finite), 1, jnp.where(deep, 2, jnp.where(jnp.any(outside), 3, 0)))
+    outside = jnp.any(outside_band(pos, active, params, t))
+    code = jnp.where(~finite, 1, jnp.where(deep, 2, jnp.where(outside, 3, 0)))
 
     def which_disk():
-        return jnp.where(code == 1, jnp.argmin(finite),
-                         jnp.where(code == 2, inter.max_overlap_disk, jnp.argmax(outside))).astype(jnp.int32)
+        finite_disks = poison(lambda x: tuple(range(1, x.ndim))) == 0
+        deepest = deepest_contact(pos, active, diameter, params, neighbors)[1]
+        return jnp.where(code == 1, jnp.argmin(finite_disks),
+                         jnp.where(code == 2, deepest, jnp.argmax(outside_band(pos, active, params, t)))).astype(jnp.int32)
 
-    # The searches over the disks run only at a fault (under vmap the cond becomes a select: both run).
+    # Under vmap the cond becomes a select: both branches run.
     disk = jax.lax.cond(code > 0, which_disk, lambda: jnp.zeros((), jnp.int32))
     return code.astype(jnp.int32), disk
 
@@ -225,8 +239,13 @@ def scan_records(carry: SimCarry, params: Params, dt, t_start, *, integrator: st
         new = SimCarry(icarry, c.step + 1, c.dissipated.add(info.dissipated_work), c.injected.add(info.injected_work),
                        c.fault, c.fault_step, c.fault_disk, c.neighbor_capacity, c.neighbor_skin, nbrs)
         if guards:
-            leaves = _per_disk_leaves(icarry, info.interactions.force.shape[0])
-            code, disk = _guard(c, new, info, leaves)
+            # Leaves the step passed through unchanged (diameters, masses, the active mask) cannot have turned
+            # non-finite in it: only the ones it made are checked (the same tracer object is the same value).
+            unchanged = {id(x) for x in jax.tree_util.tree_leaves(c.integrator)}
+            leaves = [x for x in _per_disk_leaves(icarry, info.interactions.force.shape[0]) if id(x) not in unchanged]
+            after = integ.to_state(icarry, params)
+            code, disk = _guard(info, leaves, positions_of(integ, icarry, params), after.active, after.diameter,
+                                params, t + dt, nbrs)
             first = (c.fault == 0) & (code > 0)
             new = dataclasses.replace(
                 new,
@@ -272,9 +291,27 @@ def scan_records(carry: SimCarry, params: Params, dt, t_start, *, integrator: st
     return dataclasses.replace(carry, neighbors=dataclasses.replace(carry.neighbors, table=None)), records
 
 
-advance = jax.jit(scan_records, static_argnames=("integrator", "n_records", "record_every", "trajectory", "guards",
-                                                 "remat", "axis_name"))
-advance.__doc__ = "Jitted :func:`scan_records` (one compilation per integrator, chunk length and record interval)."
+# XLA's CPU pipeline removes jax.lax.optimization_barrier before fusion (the pass "cse_barrier_expander"), so the
+# barriers that keep a producer from being recomputed in every consumer fusion (the drift's outputs, the pair
+# terms) would do nothing there.  The run loop keeps them: 5-8 % of a step at N = 16 000 (docs/performance.md).
+# Only for the CPU: other backends keep their own pipelines.
+BARRIER_COMPILER_OPTIONS = {"xla_disable_hlo_passes": "cse_barrier_expander"}
+
+
+@functools.cache
+def _advance_for(backend: str):
+    return jax.jit(scan_records, static_argnames=("integrator", "n_records", "record_every", "trajectory", "guards",
+                                                  "remat", "axis_name"),
+                   compiler_options=BARRIER_COMPILER_OPTIONS if backend == "cpu" else None)
+
+
+def advance(carry: SimCarry, params: Params, dt, t_start, **options):
+    """Jitted :func:`scan_records` (one compilation per integrator, chunk length and record interval; on the CPU
+    compiled with BARRIER_COMPILER_OPTIONS).  ``advance.lower(...)`` gives its lowering."""
+    return _advance_for(jax.default_backend())(carry, params, dt, t_start, **options)
+
+
+advance.lower = lambda *args, **kwargs: _advance_for(jax.default_backend()).lower(*args, **kwargs)
 
 
 # One compiled program instead of ~100 op-by-op compilations (seconds at every CLI start).
@@ -335,7 +372,7 @@ def _with_list(carry: SimCarry, nbrs, batched: bool) -> SimCarry:
         skin = jnp.asarray(nbrs.skin, dtype)
     if batched:
         members = carry.neighbor_capacity.shape[0]
-        capacity = jnp.broadcast_to(capacity, (members, 3))
+        capacity = jnp.broadcast_to(capacity, (members, CAPACITY_FIELDS))
         skin = jnp.broadcast_to(skin, (members,))
     return dataclasses.replace(carry, neighbors=nbrs, neighbor_capacity=capacity, neighbor_skin=skin)
 
@@ -351,11 +388,12 @@ def attach_neighbors(carry: SimCarry, params: Params, integrator: str, mode: str
     if mode == "all":
         return _with_list(carry, None, batched)
     pos, active, diameter = _positions_jit(carry.integrator, params, integrator, batched)
-    stored = np.asarray(carry.neighbor_capacity).reshape(-1, 3).max(axis=0)
+    stored = np.asarray(carry.neighbor_capacity).reshape(-1, CAPACITY_FIELDS).max(axis=0)
     if stored[1] > 0:
         nbrs = nl.allocate(pos, active, diameter, params, skin=float(np.max(np.asarray(carry.neighbor_skin))),
                            cell_capacity=int(stored[0]), max_neighbors=int(stored[1]),
-                           max_pairs=int(stored[2]) if stored[2] > 0 else None)
+                           max_pairs=int(stored[2]) if stored[2] > 0 else None,
+                           max_contacts=int(stored[3]) if stored[3] > 0 else None)
     else:
         nbrs = nl.allocate(pos, active, diameter, params, skin=skin)
     return _with_list(carry, nbrs, batched)

@@ -114,12 +114,19 @@ def test_pair_loop_and_forces_equal_all_pairs_on_a_dense_packing(dense):
     assert int(expected[3]) > state.n // 2                       # a dense packing: many contacts
     assert_same_outputs(expected, neighbor_pairs(*args, nbrs))
     assert_same_outputs(expected, neighbor_pairs(*args, nbrs.idx))    # half list made from the rows
-    # the run loop's list carries its pair table (made at the rebuild): the same outputs, bit for bit
-    with_table = jax.jit(neighbors.rebuild)(nbrs, pos, state.active, params, (state.diameter, state.mass))
-    assert with_table.table is not None and nbrs.table is None
+    # The run loop's list carries its pair table (made at the rebuild).  The half list's gives the same outputs bit
+    # for bit; the contact list's (the pairs closer than d_ij + skin / 4, compacted) the all-pairs ones to 1e-12.
+    rebuild = jax.jit(neighbors.rebuild)
+    with_table = rebuild(dataclasses.replace(nbrs, contact_capacity=0), pos, state.active, params,
+                         (state.diameter, state.mass))
+    assert with_table.table is not None and with_table.table.reference is None and nbrs.table is None
     for x, y in zip(jax.tree_util.tree_leaves(neighbor_pairs(*args, nbrs)),
                     jax.tree_util.tree_leaves(neighbor_pairs(*args, with_table)), strict=True):
         np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+    with_contacts = rebuild(nbrs, pos, state.active, params, (state.diameter, state.mass))
+    assert with_contacts.table.reference is not None and not bool(with_contacts.overflow)
+    assert int(with_contacts.max_contact_count) <= nbrs.contact_capacity < nbrs.max_pairs
+    assert_same_outputs(expected, neighbor_pairs(*args, with_contacts))
     # The whole force evaluation (walls, gravity, potential energy, dissipated power) of the package, switched.
     full = interactions(pos, vel, state.active, state.diameter, state.mass, params, 0.3)
     mine = interactions(pos, vel, state.active, state.diameter, state.mass, params, 0.3, neighbors=nbrs)
@@ -292,6 +299,54 @@ def test_skin_rules_rebuild_when_needed_flag_fast_steps_and_keep_every_contact(d
     assert not np.any(np.asarray(masked.idx) == 3)
 
 
+
+def test_contact_list_rules_keep_every_contact_and_rebuild_the_list_only_when_needed(dense):
+    """The run loop's contact list (the half-list pairs closer than d_ij + skin / 4): complete with every disk
+    0.49 contact skin from its build; update() remakes it alone from 3/8 contact skin on and the whole list only
+    past 3/8 skin; check_step() flags a disk further than contact skin / 2 from the contact list's build, and
+    reallocate() widens the skin so that contact skin / 8 covers that step."""
+    params, state, pos, vel, nbrs = dense
+    statics = (state.diameter, state.mass)
+    listed = jax.jit(neighbors.rebuild)(nbrs, pos, state.active, params, statics)
+    skin, contact_skin = float(nbrs.skin), float(listed.contact_skin)
+    assert listed.in_contact_mode and contact_skin == pytest.approx(neighbors.CONTACT_FRACTION * skin)
+    assert neighbors.CONTACT_FRACTION <= 0.25               # the bound the validity argument needs
+    n_contacts = int(listed.max_contact_count)
+    real_pairs = int(np.sum(np.asarray(listed.pair_i) < state.n))
+    assert 0 < n_contacts < real_pairs                       # a strict subset of the half list
+    args = (vel, state.active, state.diameter, state.mass, params)
+    edge = _moved(pos, params, 0.49 * contact_skin, seed=7)
+    assert not bool(check_step(listed, pos, edge, state.active, params).overflow)
+    assert_same_outputs(all_pairs(edge, *args), neighbor_pairs(edge, *args, listed))
+    # the guard's search for the deepest pair at a fault: the same pair from the contact list as from all pairs
+    deepest = forces.deepest_contact(edge, state.active, state.diameter, params)
+    assert float(deepest[0]) > 0.1 and int(deepest[1]) == int(forces.interactions(
+        edge, vel, state.active, state.diameter, state.mass, params, 0.0).max_overlap_disk)
+    np.testing.assert_allclose(np.asarray(forces.deepest_contact(edge, state.active, state.diameter, params, listed)),
+                               np.asarray(deepest), rtol=1e-12)
+    too_far = check_step(listed, pos, _moved(pos, params, 0.6 * contact_skin, which=5), state.active, params)
+    assert bool(too_far.overflow)
+    wider = neighbors.reallocate(too_far, pos, state.active, state.diameter, params)
+    assert float(wider.contact_skin) >= 0.6 * contact_skin / neighbors.STEP_ALLOWANCE and not bool(wider.overflow)
+    step = jax.jit(lambda nb, x: neighbors.update(nb, x, state.active, params, statics=statics))
+    kept = step(listed, _moved(pos, params, 0.9 * neighbors.REBUILD_FRACTION * contact_skin))
+    assert (int(kept.n_builds), int(kept.n_contact_builds)) == (int(listed.n_builds), int(listed.n_contact_builds))
+    moved = _moved(pos, params, 1.1 * neighbors.REBUILD_FRACTION * contact_skin)
+    contacts_only = step(listed, moved)
+    assert int(contacts_only.n_builds) == int(listed.n_builds)
+    assert int(contacts_only.n_contact_builds) == int(listed.n_contact_builds) + 1
+    np.testing.assert_array_equal(np.asarray(contacts_only.table.reference), np.asarray(moved))
+    assert_same_outputs(all_pairs(moved, *args), neighbor_pairs(moved, *args, contacts_only))
+    whole = step(listed, _moved(pos, params, 1.1 * neighbors.REBUILD_FRACTION * skin))
+    assert int(whole.n_builds) == int(listed.n_builds) + 1 and whole.in_contact_mode
+    # too few contact slots: flagged at the build, never silently short
+    short = jax.jit(neighbors.rebuild)(dataclasses.replace(nbrs, contact_capacity=n_contacts - 1), pos, state.active,
+                                       params, statics)
+    assert bool(short.overflow) and int(short.max_contact_count) == n_contacts
+    # the model with spin keeps its springs per half-list slot: no contact list
+    spin = jax.jit(neighbors.rebuild)(nbrs, pos, state.active, params.replace(spin=True), statics)
+    assert not spin.in_contact_mode and spin.table.i.shape == spin.pair_i.shape
+
 def test_vmap_over_two_members_with_different_radii():
     members = [Params(radius=6.0), Params(radius=7.0)]
     states = [random_state(p, 250, seed=s) for p, s in zip(members, (0, 1), strict=True)]
@@ -363,10 +418,12 @@ def test_trajectory_with_the_list_matches_all_pairs_and_resumes_bitwise(moving):
 
 
 def test_forced_overflow_is_redone_and_equals_the_all_pairs_run(moving):
-    """A list far too small (1 slot per cell, 2 neighbours, 8 pairs) overflows: the chunk is redone, nothing is lost."""
+    """A list far too small (1 slot per cell, 2 neighbours, 8 pairs, 4 contact slots) overflows: the chunk is redone,
+    nothing is lost."""
     params, state, a = moving
     carry = initial_carry(state, params, "verlet")
-    carry = dataclasses.replace(carry, neighbor_capacity=jnp.array([1, 2, 8], jnp.int32), neighbor_skin=jnp.asarray(0.1))
+    carry = dataclasses.replace(carry, neighbor_capacity=jnp.array([1, 2, 8, 4], jnp.int32),
+                                neighbor_skin=jnp.asarray(0.1))
     previous = {k: v[:1] for k, v in a.series.items()}
     b = simulate(params, state, pairs="neighbor", carry=carry, previous=previous, **RUN)
     assert b.neighbor_stats["redone_chunks"] >= 1

@@ -61,6 +61,9 @@ def geodesic_drift(n, v, a, radius, dt):
     speed = safe_norm(v)
     direction = v * jnp.where(speed > 0, 1.0 / jnp.where(speed > 0, speed, 1.0), 0.0)[..., None]
     cos_a, sin_a = sincos(speed * dt / radius)
+    # Materialised once (where the compiler keeps barriers: sphere_md.simulation.advance on the CPU): XLA's CPU
+    # fusion would otherwise recompute the series in each of the nine output components.
+    speed, cos_a, sin_a = jax.lax.optimization_barrier((speed, cos_a, sin_a))
     cos_a, sin_a = cos_a[..., None], sin_a[..., None]
     new_direction = direction * cos_a - n * sin_a
     n_new = n * cos_a + direction * sin_a
@@ -166,6 +169,9 @@ def step(carry: VerletCarry, params: Params, t, dt, neighbors=None, second_order
     v_half = carry.vel + 0.5 * dt * carry.accel
     pos, v_half, accel_old = _drift(carry, v_half, params, dt)
     v_pred = v_half + 0.5 * dt * accel_old if second_order_velocity else v_half
+    # The drift's outputs materialised before the pair loop gathers them (else the drift is fused into the gathers
+    # and recomputed per pair slot); see geodesic_drift.
+    pos, v_pred, v_half = jax.lax.optimization_barrier((pos, v_pred, v_half))
     inter = _evaluate(pos, v_pred, carry, params, t + dt, neighbors)
     accel = inter.force / carry.mass[..., None]
     vel = v_half + 0.5 * dt * accel
