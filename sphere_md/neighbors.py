@@ -55,14 +55,14 @@ pairs closer than d_ij + s at its own build, s = CONTACT_FRACTION skin (1/4), co
 ``contact_capacity`` slots (:func:`contact_table`, kept as the list's :class:`PairTable` with its build positions
 as ``reference``).  It holds every touching pair at a force evaluation if (1) every disk is within s / 2 of the
 contact list's build (a pair touching now was closer than d_ij + s then) and (2) at that build every disk was
-within (skin - s) / 2 of the list's own build (so such a pair, closer than d_max + skin - s + s at the list's
-build, is in the half list).  :func:`update` keeps both: it remakes the contact list alone from the half list
-(~1 ms at N = 16 000, against ~12 ms for the whole list) when a disk has moved 3/8 s since its build, and the
-whole list as well when some disk is then beyond 3/8 skin = (skin - s) / 2 of the list's build (s <= skin / 4
-makes the two bounds meet); :func:`check_step` checks (1) after every step, which implies the list's own skin / 2
-invariant.  The step allowance is then s / 8 (0.009 d at the default skin) and :func:`reallocate` widens the skin
-to 32 times a step that exceeded it.  The model with spin keeps its tangential springs per half-list slot and
-runs over the half list.
+within (skin - s) / 2 of the list's own build (so such a pair was closer than d_ij + s + (skin - s) <= d_max +
+skin at the list's build: it is in the half list).  :func:`update` keeps both: it remakes the contact list
+alone from the half list (~1 ms at N = 16 000, against ~12 ms for the whole list) when a disk has moved 3/8 s
+since its build, and the whole list as well when some disk is then beyond 3/8 skin = (skin - s) / 2 of the
+list's build (s <= skin / 4 makes the two bounds meet); :func:`check_step` checks (1) after every step, which
+implies the list's own skin / 2 invariant.  The step allowance is then s / 8 (0.009 d at the default skin)
+and :func:`reallocate` widens the skin to 32 times a step that exceeded it.  The model with spin keeps its
+tangential springs per half-list slot and runs over the half list.
 
 Under ``jax.vmap`` a ``lax.cond`` with a batched predicate runs both branches (a rebuild every step).  Pass
 ``axis_name`` (the one given to ``jax.vmap``) to :func:`update`: the members then agree (any member moved too
@@ -444,7 +444,8 @@ def _build(pos, active, params: Params, cutoff, grid, cell_capacity, max_neighbo
 def rebuild(nbrs: NeighborList, pos, active, params: Params, statics=None) -> NeighborList:
     """Rebuild the list at ``pos`` now (jit/scan-safe); ``overflow`` is or-ed with this build's.
 
-    ``statics`` = (diameter, mass) of the disks: the rebuilt list then carries their :class:`PairTable`.
+    ``statics`` = (diameter, mass) of the disks: the rebuilt list then carries their :class:`PairTable` (its contact
+    list, :func:`rebuild_contacts`, when :func:`uses_contacts`).
     """
     idx, pair_i, pair_j, overflow, occupancy, count, pair_count = _build(
         pos, active, params, nbrs.cutoff, nbrs.grid, nbrs.cell_capacity, nbrs.max_neighbors, nbrs.max_pairs)
@@ -469,8 +470,8 @@ def uses_contacts(nbrs: NeighborList, params: Params) -> bool:
 def rebuild_contacts(nbrs: NeighborList, pos, active, params: Params, statics) -> NeighborList:
     """The list with its contact list rebuilt at ``pos`` from its half list (``statics`` = (diameter, mass)).
 
-    The half list must hold every pair closer than d_max + skin (1 - CONTACT_FRACTION) at ``pos``: true while
-    every disk is within 3/8 skin of the list's build (module docstring).
+    The half list must hold every pair closer than d_max + contact skin at ``pos``: true while every disk is within
+    (skin - contact skin) / 2 = 3/8 skin of the list's build (module docstring).
     """
     table, count = contact_table(nbrs.pair_i, nbrs.pair_j, pos, active, *statics, params, nbrs.contact_skin,
                                  nbrs.contact_capacity)
@@ -646,7 +647,7 @@ def allocate(pos, active, diameter, params: Params, skin: float = 0.3, capacity_
     if max_contacts is None:
         found = int(np.max(np.asarray(_contact_count(nbrs, pos, jnp.asarray(active), jnp.asarray(diameter, pos.dtype),
                                                      params, batched)), initial=0))
-        max_contacts = min(_aligned(max(grow(found) + pos.shape[-2] // 32, min_contacts)), int(max_pairs))
+        max_contacts = min(_aligned(max(grow(found) + pos.shape[-2] // 16, min_contacts)), int(max_pairs))
     return dataclasses.replace(nbrs, contact_capacity=int(max_contacts))
 
 
@@ -673,7 +674,7 @@ def reallocate(nbrs: NeighborList, pos, active, diameter, params: Params, capaci
     return allocate(pos, active, diameter, params, skin=skin, capacity_multiplier=capacity_multiplier,
                     max_contacts=None if nbrs.contact_capacity > 0 else 0,
                     min_cell_capacity=grow(nbrs.max_occupancy), min_neighbors=grow(nbrs.max_count),
-                    min_pairs=grow(nbrs.max_pair_count), min_contacts=grow(nbrs.max_contact_count))
+                    min_pairs=grow(nbrs.max_pair_count), min_contacts=grow(grow(nbrs.max_contact_count)))
 
 
 def capacity_of(nbrs: NeighborList | None):

@@ -14,11 +14,12 @@ list (:mod:`sphere_md.neighbors`) that the carry holds (``SimCarry.neighbors``).
 updated at the start of every step (rebuilt when a disk has moved more than 3/8 skin since its last build) and
 flagged when a step takes a disk further than skin / 2 from its position at the build, so no contact is ever
 missed; the law runs over its contact list (the pairs closer than d_ij + skin / 4, remade from the list with
-the same rules at a quarter of the skin) unless the model has spin.  Every chunk starts with a fresh build at the chunk's positions, so a chunk's result depends only on the
-carry (and the list's capacities, which the carry keeps in ``neighbor_capacity``): a run resumed from a
-checkpoint, whose list is rebuilt, stays bitwise equal to the uninterrupted one.  After every chunk the host
-checks the list's overflow flag; if set, the list is re-allocated with larger capacities (or a wider skin) and
-the chunk is redone from the pre-chunk carry: pairs are never dropped.  ``pairs="auto"`` (the default) takes all
+the same rules at a quarter of the skin) unless the model has spin.  Every chunk starts with a fresh build at
+the chunk's positions, so a chunk's result depends only on the carry (and the list's capacities, which the
+carry keeps in ``neighbor_capacity``): a run resumed from a checkpoint, whose list is rebuilt, stays bitwise
+equal to the uninterrupted one.  After every chunk the host checks the list's overflow flag; if set, the list is
+re-allocated with larger capacities (or a wider skin) and the chunk is redone from the pre-chunk carry: pairs
+are never dropped.  ``pairs="auto"`` (the default) takes all
 pairs below ``AUTO_NEIGHBOR_MIN_N`` disk slots, where they are faster (measured: benchmarks/throughput.py,
 docs/performance.md).
 """
