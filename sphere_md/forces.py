@@ -245,7 +245,7 @@ def deepest_contact(pos, active, diameter, params: Params, neighbors=None):
         from sphere_md.neighbors import pair_table  # neighbors builds on this module
 
         table = neighbors.table
-        if table is None:
+        if table is None:   # the half list's (only d_ij is used: the diameters stand in for the masses)
             table = pair_table(neighbors.pair_i, neighbors.pair_j, active, diameter, diameter)
         s = pair_geometry(pos[table.i], pos[table.j], params.radius, params.flat)[0]
         d_ij, mask, rows = table.contact_diameter, table.mask, table.i

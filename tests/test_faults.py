@@ -13,8 +13,10 @@ import pytest
 import xarray as xr
 from cli_helpers import invoke
 
+from sphere_md.forces import outside_band, wall_terms
 from sphere_md.params import Params, theta_bounds
 from sphere_md.simulation import simulate
+from sphere_md.space import to_embedded
 from sphere_md.state import make_state
 
 SMALL = ["--radius", "5", "--n", "4", "--steps", "40", "--record-every", "10", "--x64", "--no-progress"]
@@ -59,6 +61,24 @@ def test_guard_overlap_deeper_than_half_a_diameter():
     assert len(recorded_steps) >= 1 and recorded_steps.max() < fault["step"]
     assert np.all(np.isfinite(result.series["kinetic_energy"]))
 
+
+
+@pytest.mark.parametrize("flat", [False, True], ids=["sphere", "strip"])
+def test_outside_band_is_the_sign_of_the_wall_gap(flat):
+    """The guard's test by the height (no polar angle) agrees with wall_terms' gaps < 0, the bottom parallel
+    driven, for disks spread across and beyond both parallels (away from the last-ulp band at each parallel)."""
+    params = Params(radius=6.0, flat=flat, drive_amplitude=0.3, drive_frequency=2.0)
+    theta_top, theta_bot = (float(x) for x in theta_bounds(params))
+    rng = np.random.default_rng(3)
+    theta = rng.uniform(theta_top - 0.3, theta_bot + 0.3, 400)
+    state = make_state(theta, rng.uniform(0, 2 * math.pi, 400), np.zeros(400), np.zeros(400))
+    pos, vel = to_embedded(state.theta, state.phi, state.v_theta, state.v_phi, params.radius, params.flat)
+    for t in (0.0, 0.1, 0.37):
+        gaps = np.asarray(wall_terms(pos, vel, state.active, state.diameter, state.mass, params, t)[4])
+        far = np.abs(gaps) > 1e-9
+        out = np.asarray(outside_band(pos, state.active, params, t))
+        assert 50 < np.sum(out) < 350
+        np.testing.assert_array_equal(out[far], (gaps < 0)[far])
 
 def test_guard_disk_outside_the_band():
     """A disk thrown at the top parallel with no wall stiffness worth the name leaves the band: the guard names
