@@ -147,6 +147,18 @@ def pair_table(pair_i, pair_j, active, diameter, mass, reference=None) -> PairTa
                      reference)
 
 
+def _near_pairs(pair_i, pair_j, pos, active, diameter, params: Params, skin):
+    """Per half-list slot: a real pair of two active disks closer than d_ij + ``skin`` at ``pos`` (the chord
+    test, widened by round-off)."""
+    n = pos.shape[0]
+    valid = pair_i < n
+    i = jnp.where(valid, pair_i, n - 1)
+    j = jnp.where(valid, pair_j, n - 1)
+    reach = 0.5 * (diameter[i] + diameter[j]) + skin
+    return (valid & active[i] & active[j]
+            & (_squared_chord(pos[i], pos[j], params) < _chord_threshold(params, reach, pos.dtype)))
+
+
 def contact_table(pair_i, pair_j, pos, active, diameter, mass, params: Params, skin, capacity: int):
     """(table, count): the contact list, the half-list pairs closer than d_ij + ``skin`` at ``pos`` [d].
 
@@ -158,12 +170,7 @@ def contact_table(pair_i, pair_j, pos, active, diameter, mass, params: Params, s
     the half list held every pair closer than d_max + skin at ``pos`` (module docstring).
     """
     n = pos.shape[0]
-    valid = pair_i < n
-    i = jnp.where(valid, pair_i, n - 1)
-    j = jnp.where(valid, pair_j, n - 1)
-    reach = 0.5 * (diameter[i] + diameter[j]) + skin
-    near = (valid & active[i] & active[j]
-            & (_squared_chord(pos[i], pos[j], params) < _chord_threshold(params, reach, pos.dtype)))
+    near = _near_pairs(pair_i, pair_j, pos, active, diameter, params, skin)
     count = jnp.sum(near, dtype=jnp.int32)
     slot = jnp.where(near, jnp.cumsum(near, dtype=jnp.int32) - 1, capacity)
     fill = jnp.full((capacity,), n, jnp.int32)
@@ -592,7 +599,7 @@ def _fresh(pos, active, params, cutoff, skin, grid, cell_capacity, max_neighbors
 def _contact_count(nbrs, pos, active, diameter, params, batched):
     """The number of contact-list pairs at pos (the pairs of the list ``nbrs`` built there)."""
     def one(nb, p, a, d, q):
-        return contact_table(nb.pair_i, nb.pair_j, p, a, d, d, q, nb.contact_skin, 1)[1]
+        return jnp.sum(_near_pairs(nb.pair_i, nb.pair_j, p, a, d, q, nb.contact_skin), dtype=jnp.int32)
 
     return _maybe_vmap(one, batched)(nbrs, pos, active, diameter, params)
 
@@ -612,7 +619,7 @@ def allocate(pos, active, diameter, params: Params, skin: float = 0.3, capacity_
     flag, or those of a checkpoint).  The half list's P is the pair count found times the multiplier (plus N / 16
     at least, so that a resumed run with the stored cell and row capacities rarely redoes its first chunk);
     its size does not change the results (pairs are in row order, padding adds nothing).  The contact list's
-    capacity likewise: the pairs closer than d_ij + CONTACT_FRACTION skin found, times the multiplier, plus N / 32
+    capacity likewise: the pairs closer than d_ij + CONTACT_FRACTION skin found, times the multiplier, plus N / 16
     (``max_contacts=0``: no contact list, the run loop's pair loop runs over the half list).
     """
     pos = jnp.asarray(pos)
@@ -656,10 +663,11 @@ def reallocate(nbrs: NeighborList, pos, active, diameter, params: Params, capaci
     """A larger list after an overflow: capacities from ``pos`` and at least what ``nbrs`` saw, grown.
 
     Use it to redo a chunk whose list overflowed: the new capacities cover the largest occupancy, neighbour,
-    pair and contact counts ``nbrs`` met during the chunk (times ``capacity_multiplier``), so the redo cannot
-    overflow the same way; if a step moved a disk more than the step allowance (``max_step`` > skin / 8, or
-    contact skin / 8 when the run loop used a contact list), the skin grows to cover 8 times that step, times
-    the multiplier.  A list without a contact list (``contact_capacity`` 0) gets none again.
+    pair and contact counts ``nbrs`` met during the chunk (times ``capacity_multiplier``; the contact count, which
+    grows fastest as a system settles, times its square), so the redo cannot overflow the same way; if a step
+    moved a disk more than the step allowance (``max_step`` > skin / 8, or contact skin / 8 when the run loop
+    used a contact list), the skin grows to cover 8 times that step, times the multiplier.  A list without a
+    contact list (``contact_capacity`` 0) gets none again.
     """
     def grow(found):
         found = int(np.max(np.asarray(found)))
