@@ -47,6 +47,7 @@ from sphere_md.simulation import (
     DEFAULT_SKIN,
     FAULTS,
     SERIES,
+    TRAJECTORY_SERIES,
     attach_neighbors,
     choose_chunk,
     initial_carry,
@@ -317,7 +318,7 @@ def simulate_members(params: Params, states: State | None, *, steps: int, dt: fl
     n_padded = -(-n_members // n_devices) * n_devices
     dev_params = _to_devices(_pad_members(params, n_padded), sharding)
     dt_arr, t0_arr = jnp.asarray(dt, dtype), jnp.asarray(t0, dtype)
-    series_names = list(SERIES) + ["max_pair_power"] + (["trajectory_theta", "trajectory_phi"] if trajectory else [])
+    series_names = list(SERIES) + ["max_pair_power"] + (list(TRAJECTORY_SERIES) if trajectory else [])
     # disk slots per member: (M, N) state fields, or the (M, N, ...) leaves of the integrator carry
     leaf = states.theta[0] if carry is None else jax.tree_util.tree_leaves(carry.integrator)[0][0]
     n_slots = int(np.shape(leaf)[0])
@@ -398,7 +399,7 @@ def members_dataset(result: MembersResult, *, params: Params, radii, ns, replica
         data[name] = (MEMBER_DIMS + ("time",), _member_reshape(series[name], grid))
     data["max_pair_dissipative_power"] = (MEMBER_DIMS + ("time",), _member_reshape(series["max_pair_power"], grid))
     if "trajectory_theta" in series:
-        for name in ("trajectory_theta", "trajectory_phi"):
+        for name in TRAJECTORY_SERIES:
             data[name] = (MEMBER_DIMS + ("time", "particle"), _member_reshape(series[name], grid))
     final = result.final_state
     for name in ("theta", "phi", "v_theta", "v_phi", "diameter", "mass"):
@@ -572,7 +573,7 @@ def resume_sweep(ds: xr.Dataset, *, callback=None, shard: bool = True, attrs: di
     carry = ckpt.from_variables(ds, template, "carry", where)
     grid_shape = (len(radii), len(ns), replicas)
     previous = {"time": ds.time.values}
-    names = list(SERIES) + ["max_pair_power"] + (["trajectory_theta", "trajectory_phi"] if int(a["trajectory"]) else [])
+    names = list(SERIES) + ["max_pair_power"] + (list(TRAJECTORY_SERIES) if int(a["trajectory"]) else [])
     for name in names:
         var = "max_pair_dissipative_power" if name == "max_pair_power" else name
         if var not in ds:

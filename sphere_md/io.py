@@ -85,8 +85,9 @@ def to_xarray(result, attrs: dict | None = None) -> xr.Dataset:
     """A :class:`sphere_md.simulation.SimulationResult` as an xarray Dataset in the contract.md layout.
 
     Series over ``time``; the final state over ``particle`` (theta, phi, v_theta, v_phi, plus ``active``,
-    ``diameter`` and ``mass``); with a trajectory, ``trajectory_theta``/``trajectory_phi`` over
-    (time, particle).  Attributes: every model and run option, versions, and ``status``.
+    ``diameter`` and ``mass``); with a trajectory, ``trajectory_theta``/``trajectory_phi`` and the velocities
+    ``trajectory_v_theta``/``trajectory_v_phi`` over (time, particle).  Attributes: every model and run
+    option, versions, and ``status``.
     """
     series = result.series
     data = {}
@@ -106,6 +107,9 @@ def to_xarray(result, attrs: dict | None = None) -> xr.Dataset:
     if "trajectory_theta" in series:
         data["trajectory_theta"] = (("time", "particle"), np.asarray(series["trajectory_theta"]))
         data["trajectory_phi"] = (("time", "particle"), np.asarray(series["trajectory_phi"]))
+        for name in ("trajectory_v_theta", "trajectory_v_phi"):
+            if name in series:
+                data[name] = (("time", "particle"), np.asarray(series[name]))
     ds = xr.Dataset(data, coords={"time": np.asarray(series["time"], dtype=np.float64)})
     for name, (units, long_name) in SERIES_ATTRS.items():
         if name in ds:

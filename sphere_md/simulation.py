@@ -46,6 +46,9 @@ from sphere_md.state import State
 SERIES = ("kinetic_energy", "potential_energy", "total_energy", "dissipated_energy", "n_contacts",
           "angular_momentum_z", "kinetic_energy_rotation", "injected_energy")
 
+# Per-disk series recorded with ``trajectory=True``: positions and velocities (time, particle).
+TRAJECTORY_SERIES = ("trajectory_theta", "trajectory_phi", "trajectory_v_theta", "trajectory_v_phi")
+
 FAULTS = {
     1: "non-finite position or velocity",
     2: "overlap deeper than half a diameter",
@@ -165,6 +168,8 @@ def observe(carry: SimCarry, params: Params, t, integrator: str, trajectory: boo
     if trajectory:
         record["trajectory_theta"] = state.theta
         record["trajectory_phi"] = state.phi
+        record["trajectory_v_theta"] = state.v_theta
+        record["trajectory_v_phi"] = state.v_phi
     return record
 
 
@@ -429,7 +434,8 @@ class SimulationResult:
     """What a run returns: the series (numpy, by contract.md name), the final State, and the status.
 
     ``series['time']`` holds the record times; the other entries of ``series`` are the SERIES names (and,
-    with ``trajectory=True``, ``trajectory_theta``/``trajectory_phi`` of shape (time, particle)).
+    with ``trajectory=True``, ``trajectory_theta``/``trajectory_phi`` and the velocities
+    ``trajectory_v_theta``/``trajectory_v_phi`` of shape (time, particle)).
     ``status`` is "complete", "running" (a checkpoint), or "failed: <why>".  ``carry`` is the exact
     checkpoint from which :func:`simulate` can continue (without its neighbor list, which a continuation rebuilds).
     """

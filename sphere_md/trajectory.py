@@ -113,21 +113,23 @@ def simulate_trajectory(params: Params, state: State, *, steps: int, every: int,
 
 
 def frames_from_result(result) -> Frames:
-    """The positions stored by ``simulate(..., trajectory=True)`` as Frames (no velocities)."""
+    """The positions and velocities stored by ``simulate(..., trajectory=True)`` as Frames."""
     series = result.series
     if "trajectory_theta" not in series:
         raise ValueError("this result holds no trajectory: run simulate(..., trajectory=True)")
     state = _state_arrays(result.final_state)
     time = np.asarray(series["time"], np.float64)
     dt, t0 = float(result.options.get("dt", 1.0)), float(result.options.get("t0", 0.0))
+    velocity = lambda name: np.asarray(series[name]) if name in series else None  # noqa: E731
     return Frames(time=time, step=np.rint((time - t0) / dt).astype(np.int64),
                   theta=np.asarray(series["trajectory_theta"]), phi=np.asarray(series["trajectory_phi"]),
-                  v_theta=None, v_phi=None, active=state["active"].astype(bool), diameter=state["diameter"],
+                  v_theta=velocity("trajectory_v_theta"), v_phi=velocity("trajectory_v_phi"),
+                  active=state["active"].astype(bool), diameter=state["diameter"],
                   mass=state["mass"], status=result.status)
 
 
 def frames_from_dataset(ds) -> Frames:
-    """The positions of a run file written with ``--trajectory`` (a Dataset or a path) as Frames."""
+    """The positions (and velocities) of a run file written with ``--trajectory`` (a Dataset or a path) as Frames."""
     from sphere_md.io import open_sphere_md
 
     if not hasattr(ds, "data_vars"):
@@ -139,7 +141,10 @@ def frames_from_dataset(ds) -> Frames:
     dt, t0 = float(ds.attrs.get("dt", 1.0)), float(ds.attrs.get("t0", 0.0))
     get = lambda name, fill: ds[name].values if name in ds else np.full(n, fill)  # noqa: E731
     return Frames(time=time, step=np.rint((time - t0) / dt).astype(np.int64),
-                  theta=ds["trajectory_theta"].values, phi=ds["trajectory_phi"].values, v_theta=None, v_phi=None,
+                  theta=ds["trajectory_theta"].values, phi=ds["trajectory_phi"].values,
+                  # files written before the velocities were recorded hold positions only
+                  v_theta=ds["trajectory_v_theta"].values if "trajectory_v_theta" in ds else None,
+                  v_phi=ds["trajectory_v_phi"].values if "trajectory_v_phi" in ds else None,
                   active=get("active", 1).astype(bool), diameter=get("diameter", 1.0).astype(np.float64),
                   mass=get("mass", 1.0).astype(np.float64), status=str(ds.attrs.get("status", "unknown")))
 

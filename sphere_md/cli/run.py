@@ -258,7 +258,7 @@ def _resumed_run(args):
     from sphere_md import checkpoint as ckpt
     from sphere_md.io import FileFormatError, open_sphere_md
     from sphere_md.params import LEAF_NAMES, Params
-    from sphere_md.simulation import SERIES, initial_carry
+    from sphere_md.simulation import SERIES, TRAJECTORY_SERIES, initial_carry
     from sphere_md.state import State
 
     where = f"--resume file {args.resume!r}"
@@ -296,7 +296,7 @@ def _resumed_run(args):
     integrator = str(a["integrator"])
     template = jax.eval_shape(lambda s, p: initial_carry(s, p, integrator), state, params.astype(dtype))
     carry = ckpt.from_variables(ds, template, "carry", where)
-    names = list(SERIES) + ["max_pair_power"] + (["trajectory_theta", "trajectory_phi"] if int(a["trajectory"]) else [])
+    names = list(SERIES) + ["max_pair_power"] + (list(TRAJECTORY_SERIES) if int(a["trajectory"]) else [])
     previous = {"time": ds.time.values}
     for name in names:
         var = "max_pair_dissipative_power" if name == "max_pair_power" else name

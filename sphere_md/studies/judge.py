@@ -1,0 +1,165 @@
+"""The analysis plan applied to the per-replica tables: per-member metrics, every row's statistic and verdict.
+
+Pure functions of the tables (xarray Datasets of :mod:`sphere_md.studies.claims`) and of the checks' numbers,
+so the tests feed them synthetic data.  Metrics of a member (from its series alone):
+
+  ke_initial, ke_peak, t_peak           KE(0), max_t KE, its time
+  pe_released                           PE(0) - PE(t_peak)
+  ke_late                               mean KE over the last LATE_FRACTION of the run
+  mech_rise                             max_t [E_mech(t) - E_mech(0)] / ke_peak, E_mech = KE + PE
+  ke_growth                             max_t KE / KE(0) - 1
+  t_settle                              first t > t_peak with KE < SETTLE_FRACTION ke_peak (NaN: never)
+  c_exponential, c_haff                 the plateau constants of the interacting KE's tail fits on
+                                        [TAIL_START t_settle, end] (NaN: not settled, or the fit failed)
+  late_rotation, late_free, late_interacting, late_n_free   their means over the late window
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from sphere_md.studies import plan, statistics
+
+MEMBER_METRICS = ("ke_initial", "ke_peak", "t_peak", "pe_released", "ke_late", "mech_rise", "ke_growth", "t_settle",
+                  "c_exponential", "c_haff", "late_rotation", "late_free", "late_interacting", "late_n_free")
+
+
+def _finite(x):
+    return None if x is None or not np.isfinite(x) else float(x)
+
+
+def member_metrics(time, series: dict) -> dict:
+    """The metrics of the module docstring for one member (``series``: name -> (time,) array)."""
+    t = np.asarray(time, np.float64)
+    ke = np.asarray(series["kinetic_energy"], np.float64)
+    pe = np.asarray(series["potential_energy"], np.float64)
+    mech = ke + pe
+    k_peak = int(np.nanargmax(ke))
+    ke_peak = float(ke[k_peak])
+    late = t >= t[-1] - plan.LATE_FRACTION * (t[-1] - t[0])
+    below = np.flatnonzero((ke < plan.SETTLE_FRACTION * ke_peak) & (np.arange(t.size) > k_peak))
+    t_settle = float(t[below[0]]) if below.size else math.nan
+    out = dict(ke_initial=float(ke[0]), ke_peak=ke_peak, t_peak=float(t[k_peak]), pe_released=float(pe[0] - pe[k_peak]),
+               ke_late=float(np.mean(ke[late])), mech_rise=float(np.nanmax(mech[1:] - mech[0]) / max(ke_peak, 1e-300))
+               if t.size > 1 else 0.0, ke_growth=float(np.nanmax(ke) / ke[0] - 1) if ke[0] > 0 else math.nan,
+               t_settle=t_settle)
+    interacting = np.asarray(series.get("interacting", np.full(t.size, np.nan)), np.float64)
+    for model in ("exponential", "haff"):
+        out[f"c_{model}"] = math.nan
+    if np.isfinite(t_settle):
+        window = t >= plan.TAIL_START * t_settle
+        if window.sum() >= plan.MIN_TAIL_RECORDS and np.all(np.isfinite(interacting[window])):
+            for model in ("exponential", "haff"):
+                fit = statistics.tail_fit(t[window], interacting[window], model)
+                out[f"c_{model}"] = float(fit["c"]) if fit["ok"] and fit["c"] is not None else math.nan
+    for name in ("rotation", "free", "interacting", "n_free"):
+        values = np.asarray(series.get(name, np.full(t.size, np.nan)), np.float64)
+        out[f"late_{name}"] = float(np.mean(values[late]))
+    return out
+
+
+def table_metrics(table) -> dict:
+    """Member metrics of every member of a table: name -> (member,) array, plus value, replica, ok."""
+    t = table.time.values
+    rows = [member_metrics(t, {name: table[name].values[m] for name in table.data_vars if "time" in table[name].dims})
+            for m in range(table.sizes["member"])]
+    out = {name: np.array([r[name] for r in rows], np.float64) for name in MEMBER_METRICS}
+    out["value"] = table.value.values.astype(np.float64)
+    out["replica"] = table.replica.values.astype(np.int64)
+    out["n_disks"] = table.n_disks.values.astype(np.float64)
+    out["ok"] = np.array([str(s) == "complete" for s in table.status.values])
+    out["time_end"] = float(t[-1])
+    return out
+
+
+def _quantity(metrics: dict, quantity: str) -> np.ndarray:
+    """The per-member values a row tests, by the plan's quantity text."""
+    table = {"peak KE": metrics["ke_peak"], "peak KE / N": metrics["ke_peak"] / metrics["n_disks"],
+             "late KE": metrics["ke_late"], "late KE / N": metrics["ke_late"] / metrics["n_disks"],
+             "peak KE / (PE(0) - PE(t_peak))": np.where(metrics["pe_released"] > 0,
+                                                         metrics["ke_peak"] / np.maximum(metrics["pe_released"],
+                                                                                         1e-300), np.nan)}
+    return table[quantity]
+
+
+def noise_floor(main: dict, rerun: dict | None) -> dict:
+    """The study's noise floor: the largest change of c and of the late KE between the run and its dt / 2 float64 rerun.
+
+    Members are paired by (value, replica).  Without a rerun the floor is only the float32 one
+    (FLOAT32_FLOOR x the largest peak KE) and ``measured`` is False.
+    """
+    base = plan.FLOAT32_FLOOR * float(np.nanmax(main["ke_peak"])) if main["ke_peak"].size else 0.0
+    out = {"measured": rerun is not None, "c": base, "late": base, "pairs": 0}
+    if rerun is None:
+        return out
+    for k in range(rerun["value"].size):
+        match = np.flatnonzero((main["value"] == rerun["value"][k]) & (main["replica"] == rerun["replica"][k]))
+        if match.size == 0:
+            continue
+        m = int(match[0])
+        out["pairs"] += 1
+        for model in ("exponential", "haff"):
+            diff = abs(main[f"c_{model}"][m] - rerun[f"c_{model}"][k])
+            if np.isfinite(diff):
+                out["c"] = max(out["c"], float(diff))
+        diff = abs(main["ke_late"][m] - rerun["ke_late"][k])
+        if np.isfinite(diff):
+            out["late"] = max(out["late"], float(diff))
+    return out
+
+
+def trend_row(metrics: dict, row: plan.Row, floor: float | None = None) -> dict:
+    """A trend row: slope of log(quantity) on log(value) over the complete members (late values censored at floor)."""
+    ok = metrics["ok"]
+    y = _quantity(metrics, row.quantity)[ok]
+    result = statistics.trend_test(metrics["value"][ok], y, row.expected, floor=floor, confidence=plan.CONFIDENCE)
+    result["n_failed_members"] = int((~ok).sum())
+    return result
+
+
+def plateau_row(metrics: dict, floor: dict) -> dict:
+    """Per value: the plateau test of c (both fits must agree for a decided verdict); the row over all values."""
+    per_value = []
+    ok = metrics["ok"]
+    for value in np.unique(metrics["value"][ok]):
+        sel = ok & (metrics["value"] == value)
+        margin = plan.PLATEAU_MARGIN * float(np.mean(metrics["ke_peak"][sel]))
+        fits = {model: statistics.plateau_test(metrics[f"c_{model}"][sel][np.isfinite(metrics[f"c_{model}"][sel])],
+                                               floor=floor["c"], margin=margin, confidence=plan.CONFIDENCE)
+                for model in ("exponential", "haff")}
+        verdicts = {fit["verdict"] for fit in fits.values()}
+        verdict = verdicts.pop() if len(verdicts) == 1 else "inconclusive"
+        settled = int(np.isfinite(metrics["t_settle"][sel]).sum())
+        per_value.append(dict(value=float(value), n=int(sel.sum()), settled=settled, margin=margin, verdict=verdict,
+                              exponential=fits["exponential"], haff=fits["haff"],
+                              t_settle_max=_finite(np.nanmax(metrics["t_settle"][sel])) if settled else None))
+    verdicts = [p["verdict"] for p in per_value]
+    if verdicts and all(v == "supported" for v in verdicts):
+        verdict = "supported"
+    elif verdicts and all(v == "contradicted" for v in verdicts):
+        verdict = "contradicted"
+    else:
+        verdict = "inconclusive"
+    return dict(verdict=verdict, per_value=per_value, floor=floor,
+                counts={v: verdicts.count(v) for v in statistics.VERDICTS})
+
+
+def mean_row(values: np.ndarray, threshold: float, expected: str = "above") -> dict:
+    values = np.asarray(values, np.float64)
+    return statistics.mean_test(values[np.isfinite(values)], threshold=threshold, expected=expected,
+                                confidence=plan.CONFIDENCE)
+
+
+def horizon(metrics_by_study: dict) -> dict:
+    """The slowest member's settling time and whether the run lasted TAIL_START of them (per study)."""
+    out = {}
+    for study, m in metrics_by_study.items():
+        t_s = m["t_settle"][m["ok"]]
+        slowest = float(np.nanmax(t_s)) if np.isfinite(t_s).any() else math.nan
+        out[study] = dict(t_settle_max=_finite(slowest), n_unsettled=int((~np.isfinite(t_s)).sum()),
+                          time_end=m["time_end"],
+                          enough=bool(np.isfinite(slowest) and m["time_end"] >= plan.TAIL_START * slowest
+                                      and not (~np.isfinite(t_s)).any()))
+    return out

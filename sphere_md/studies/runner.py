@@ -1,0 +1,136 @@
+"""Run the studies of a grid into a folder, continuing an interrupted reproduction.
+
+Every part's sweep is written to ``DIR/raw/<study>__<k>.nc``, checkpointed while it runs; every finished study's
+per-replica table to ``DIR/table_<study>.nc``.  Each file carries ``reproduce_signature``: the grid, the part,
+the model and the sphere_md version.  A table whose signature matches is reused (the study is not run again);
+a running raw file whose signature matches is resumed from its checkpoint; a mismatched file is refused with
+one line.  Float64 parts (the noise-floor reruns) run in a subprocess with x64 enabled, so the float32 parts
+of the same reproduction stay the float32 programs.
+
+    python -m sphere_md.studies.runner PART_JSON OUT.nc    # one part (what the subprocess runs)
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import time
+
+import xarray as xr
+
+from sphere_md._version import __version__
+from sphere_md.studies import claims, specs
+from sphere_md.validation import InputError
+
+
+def signature(grid, study: specs.Study, part: specs.Part | None = None) -> str:
+    return json.dumps({"grid": grid.signature(), "study": study.name, "parts": [p.to_dict() for p in study.parts],
+                       "part": None if part is None else part.to_dict(), "version": __version__}, sort_keys=True)
+
+
+def _check_signature(path: str, expected: str) -> xr.Dataset | None:
+    """The file at ``path`` if it exists with the expected signature; None if absent; InputError if mismatched."""
+    if not os.path.exists(path):
+        return None
+    from sphere_md.io import open_sphere_md
+
+    ds = open_sphere_md(path)
+    found = ds.attrs.get("reproduce_signature")
+    if found != expected:
+        raise InputError(f"{path} was written by another grid, model or sphere_md version than this reproduction "
+                         "(its reproduce_signature differs): use another --out folder or delete that file")
+    return ds
+
+
+def _params(part: specs.Part):
+    from sphere_md.params import Params
+
+    return Params().replace(**dict(part.changes))
+
+
+def run_part(part: specs.Part, path: str, sig: str, resume: xr.Dataset | None = None) -> xr.Dataset:
+    """Run one part in this process (checkpointing to ``path``) and write the complete file; return it."""
+    import numpy as np
+
+    from sphere_md.ensembles import sweep
+    from sphere_md.io import write_netcdf
+
+    attrs = {"reproduce_signature": sig}
+
+    def keep(partial):
+        write_netcdf(partial, path)
+
+    kw = dict(callback=keep, attrs=attrs)
+    if resume is not None and resume.attrs.get("status") == "running":
+        ds = sweep(None, None, None, resume=resume, **kw)
+    else:
+        ds = sweep(_params(part), list(part.radii), list(part.ns), replicas=part.replicas, seed=part.seed,
+                   steps=part.steps, dt=part.dt, record_every=part.record_every, speed=part.speed,
+                   zero_momentum=part.zero_momentum, band_width=part.band_width, trajectory=part.trajectory,
+                   dtype=np.float64 if part.x64 else np.float32, chunk_steps=50000, **kw)
+    write_netcdf(ds, path)
+    return ds
+
+
+def _run_part_subprocess(part: specs.Part, path: str, sig: str) -> xr.Dataset:
+    from sphere_md.io import open_sphere_md
+
+    env = dict(os.environ, JAX_ENABLE_X64="1")
+    command = [sys.executable, "-m", "sphere_md.studies.runner", json.dumps(part.to_dict()), path, sig]
+    done = subprocess.run(command, env=env, capture_output=True, text=True)
+    if done.returncode != 0:
+        raise RuntimeError(f"the float64 part {path} failed: {done.stderr.strip().splitlines()[-1:]}")
+    return open_sphere_md(path)
+
+
+def run_study(grid, study: specs.Study, out_dir: str, log=None) -> xr.Dataset:
+    """The study's table, from the folder if it is there (same signature), else by running its parts."""
+    sig = signature(grid, study)
+    table_path = os.path.join(out_dir, f"table_{study.name}.nc")
+    table = _check_signature(table_path, sig)
+    if table is not None and table.attrs.get("status") == "complete":
+        return table
+    raw_dir = os.path.join(out_dir, "raw")
+    os.makedirs(raw_dir, exist_ok=True)
+    started = time.perf_counter()
+    parts = []
+    for k, part in enumerate(study.parts):
+        path = os.path.join(raw_dir, f"{study.name}__{k}.nc")
+        part_sig = signature(grid, study, part)
+        existing = _check_signature(path, part_sig)
+        if existing is not None and existing.attrs.get("status") == "complete":
+            parts.append(existing)
+            continue
+        if log:
+            log(f"{study.name} part {k + 1}/{len(study.parts)}: R {list(part.radii)} N {list(part.ns)} x "
+                f"{part.replicas}, {part.steps} steps of {part.dt:g}" + (" (float64)" if part.x64 else ""))
+        if part.x64:
+            parts.append(_run_part_subprocess(part, path, part_sig))
+        else:
+            parts.append(run_part(part, path, part_sig, resume=existing))
+    wall = time.perf_counter() - started
+    table = claims.member_table(parts, value_dim=study.value_dim, study=study.name, split=study.split,
+                                attrs={"reproduce_signature": sig, "status": "complete", "column": study.column,
+                                       "reading": study.reading, "wall_time_s": round(wall, 1)})
+    claims.write_table(table, table_path)
+    return table
+
+
+def main(argv=None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    part_json, path, sig = argv
+    import jax
+
+    jax.config.update("jax_enable_x64", True)
+    part = specs.Part.from_dict(json.loads(part_json))
+    from sphere_md.io import open_sphere_md
+
+    resume = open_sphere_md(path) if os.path.exists(path) else None
+    run_part(part, path, sig, resume=resume)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

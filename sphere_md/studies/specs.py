@@ -1,0 +1,161 @@
+"""The studies of a reproduction grid as data: which sweeps each one runs (its *parts*), and how.
+
+A :class:`Part` is one call of :func:`sphere_md.ensembles.sweep` (radii x ns x replicas, one compiled program);
+a :class:`Study` is the parts whose members form one table (:mod:`sphere_md.studies.claims`): a radius sweep
+(one part, or one per radius when N follows the area), a number sweep (one part per N: padding every member
+to the largest N would cost max(N) for all), the gravity-off sphere and strip, the readings, and the dt / 2
+float64 reruns that measure each sweep's noise floor.  :func:`studies` lists them in run order.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+from sphere_md.studies import plan
+
+
+@dataclasses.dataclass(frozen=True)
+class Part:
+    """One sweep: Params changes (latitude in radians), grid, run options (x64 parts run in a subprocess)."""
+
+    changes: tuple          # ((name, value), ...): Params.replace arguments
+    radii: tuple
+    ns: tuple
+    replicas: int
+    steps: int
+    dt: float
+    record_every: int
+    speed: float = 1.0
+    zero_momentum: bool = True
+    band_width: float | None = None
+    trajectory: bool = True
+    x64: bool = False
+    seed: int = 0
+
+    def to_dict(self) -> dict:
+        out = dataclasses.asdict(self)
+        out["changes"] = [list(c) for c in self.changes]
+        out["radii"], out["ns"] = list(self.radii), list(self.ns)
+        return out
+
+    @staticmethod
+    def from_dict(spec: dict) -> Part:
+        spec = dict(spec)
+        spec["changes"] = tuple(tuple(c) for c in spec["changes"])
+        spec["radii"], spec["ns"] = tuple(spec["radii"]), tuple(spec["ns"])
+        return Part(**spec)
+
+
+@dataclasses.dataclass(frozen=True)
+class Study:
+    name: str
+    value_dim: str          # "radius" or "n": what each member stands for in its trend
+    parts: tuple
+    split: bool = True      # compute the free / interacting split (needs trajectory parts)
+    column: str = "none"    # the model column: "none" (correct) or the ablation's name
+    reading: str = ""       # the reading of the paper's words this study belongs to ("" = the main grid)
+
+
+def _changes(**kw) -> tuple:
+    return tuple(sorted(kw.items()))
+
+
+def area_fraction_n(radius: float, latitude: float, fraction: float) -> int:
+    """N that covers ``fraction`` of the band's area 4 pi R^2 sin(L) with unit disks (area pi / 4 each)."""
+    return max(2, int(round(fraction * 4 * math.pi * radius**2 * math.sin(latitude) / (math.pi / 4))))
+
+
+def strip_of_equal_area(radius: float, latitude: float) -> tuple:
+    """(R', L') of the flat strip with the band's width 2 R L and area 4 pi R^2 sin L: length 2 pi R sin(L) / L."""
+    strip_radius = radius * math.sin(latitude) / latitude
+    return strip_radius, radius * latitude / strip_radius
+
+
+def _steps(duration, dt, record_every):
+    return int(round(duration / dt / record_every)) * record_every
+
+
+def _radius_study(grid, protocol, ablation, replicas, changes=(), duration=None, radii=None, name=None,
+                  reading="", speed=1.0):
+    duration = duration or grid.duration
+    radii = tuple(radii or grid.radii)
+    base = dict(replicas=replicas, steps=_steps(duration, grid.dt, grid.record_every), dt=grid.dt,
+                record_every=grid.record_every, speed=speed)
+    ch = _changes(ablation=ablation, **dict(changes))
+    if protocol == "latitude":
+        parts = (Part(ch, radii, (grid.n_fixed,), **base),)
+    elif protocol == "band_width":
+        parts = (Part(ch, radii, (grid.n_fixed,), band_width=grid.band_width, **base),)
+    else:
+        latitude = dict(changes).get("latitude", math.radians(45.0))
+        parts = tuple(Part(ch, (r,), (area_fraction_n(r, latitude, grid.area_fraction),), **base) for r in radii)
+    return Study(name or plan.radius_study_name(protocol, ablation), "radius", parts, column=ablation,
+                 reading=reading)
+
+
+def _number_study(grid, ablation, replicas, changes=(), duration=None, ns=None, name=None, reading="", speed=1.0):
+    duration = duration or grid.duration
+    ch = _changes(ablation=ablation, **dict(changes))
+    parts = tuple(Part(ch, (grid.radius_fixed,), (n,), replicas, _steps(duration, grid.dt, grid.record_every),
+                       grid.dt, grid.record_every, speed=speed) for n in (ns or grid.ns))
+    return Study(name or plan.number_study_name(ablation), "n", parts, column=ablation, reading=reading)
+
+
+def rerun_of(study: Study) -> Study:
+    """The noise-floor rerun: the slowest part's largest value, RERUN_REPLICAS replicas, dt / 2, float64."""
+    last = study.parts[-1]
+    value_radii = (max(last.radii),) if study.value_dim == "radius" else last.radii
+    value_ns = last.ns if study.value_dim == "radius" else (max(last.ns),)
+    part = dataclasses.replace(last, radii=value_radii, ns=value_ns, replicas=plan.RERUN_REPLICAS,
+                               steps=2 * last.steps, dt=last.dt / 2, record_every=2 * last.record_every, x64=True)
+    return Study(f"{study.name}__rerun", study.value_dim, (part,), column=study.column, reading=study.reading)
+
+
+def gravity_off_studies(grid, ablation="none") -> list:
+    """The sphere with gravity off and (for the correct model) the strip of the same area and N."""
+    latitude = math.radians(45.0)
+    steps = _steps(grid.gravity_off_duration, grid.dt, grid.record_every)
+    sphere = Part(_changes(ablation=ablation, gravity=0.0), tuple(grid.gravity_off_radii), (grid.n_fixed,),
+                  grid.replicas, steps, grid.dt, grid.record_every, trajectory=False)
+    suffix = "" if ablation == "none" else f"__{ablation}"
+    out = [Study(f"gravity_off_sphere{suffix}", "radius", (sphere,), split=False, column=ablation)]
+    if ablation == "none":
+        strip_radii = tuple(strip_of_equal_area(r, latitude)[0] for r in grid.gravity_off_radii)
+        strip_latitude = strip_of_equal_area(1.0, latitude)[1]
+        strip = dataclasses.replace(sphere, changes=_changes(ablation="none", gravity=0.0, flat=True,
+                                                             latitude=strip_latitude), radii=strip_radii)
+        out.append(Study("gravity_off_strip", "radius", (strip,), split=False))
+    return out
+
+
+def reading_slug(reading: str) -> str:
+    return "".join(ch if ch.isalnum() else "_" for ch in reading).strip("_").replace("__", "_")
+
+
+def reading_studies(grid) -> list:
+    out = []
+    for reading in grid.readings:
+        changes, speed = plan.READINGS[reading]
+        slug = reading_slug(reading)
+        kw = dict(changes=tuple(changes.items()), duration=grid.reading_duration, reading=reading, speed=speed)
+        out.append(_radius_study(grid, "latitude", "none", grid.reading_replicas, radii=grid.reading_radii,
+                                 name=f"reading__{slug}__radius", **kw))
+        out.append(_number_study(grid, "none", grid.reading_replicas, ns=grid.reading_ns,
+                                 name=f"reading__{slug}__number", **kw))
+    return out
+
+
+def studies(grid) -> list:
+    """Every study of ``grid`` in run order: main sweeps, ablations, gravity off, readings, then the reruns."""
+    main = [_radius_study(grid, p, "none", grid.replicas) for p in plan.RADIUS_PROTOCOLS]
+    main.append(_number_study(grid, "none", grid.replicas))
+    ablations = []
+    for ablation in grid.ablations:
+        ablations.append(_radius_study(grid, "latitude", ablation, grid.ablation_replicas))
+        ablations.append(_number_study(grid, ablation, grid.ablation_replicas))
+    gravity_off = gravity_off_studies(grid)
+    for ablation in grid.ablations:
+        gravity_off += gravity_off_studies(grid, ablation)
+    reruns = [rerun_of(s) for s in main + ablations]
+    return main + ablations + gravity_off + reading_studies(grid) + reruns
