@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: install run test lint reproduce reproduce-full bench clean
+.PHONY: install run test lint reproduce reproduce-standard reproduce-full bench clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -20,8 +20,11 @@ run: $(STAMP)
 reproduce: $(STAMP)
 	$(BIN)/sphere-md reproduce --quick --out reproduce_out
 
-reproduce-full: $(STAMP)
-	$(BIN)/sphere-md reproduce --out reproduce_full
+# the standard grid (about two hours on 2 cores); run again to continue an interrupted one
+reproduce-standard: $(STAMP)
+	$(BIN)/sphere-md reproduce --out reproduce_standard
+
+reproduce-full: reproduce-standard
 
 # The tests run in three pytest processes (by file name): jaxlib 0.10.1 segfaulted now and then inside
 # compilation or the persistent-cache write after ~150 tests in one process (docs/results/performance.md).
@@ -41,4 +44,4 @@ lint: $(STAMP)
 	$(BIN)/ruff check sphere_md tests experiments benchmarks
 
 clean:
-	rm -rf $(VENV) .pytest_cache .ruff_cache run.nc reproduce_out reproduce_full
+	rm -rf $(VENV) .pytest_cache .ruff_cache run.nc reproduce_out reproduce_standard

@@ -118,7 +118,7 @@ ENERGY_ROWS = (
 )
 
 
-LOG_ROWS = ("kinetic_energy", "kinetic_energy_nonrotational")
+LOG_ROWS = ("kinetic_energy", "kinetic_energy_nonrotational", "interacting", "free")
 
 
 def figure_ke_curves(columns, path, *, suptitle=None, rows=ENERGY_ROWS):

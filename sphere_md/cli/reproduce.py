@@ -1,4 +1,4 @@
-"""``sphere-md reproduce``: the paper's Figs. 1-4, its checks and the claim-by-claim REPORT.md."""
+"""``sphere-md reproduce``: the paper's experiments, its checks, every claim judged, REPORT.md."""
 
 from __future__ import annotations
 
@@ -8,20 +8,36 @@ from sphere_md.validation import InputError
 
 
 def add_parser(sub):
-    p = sub.add_parser("reproduce", help="reproduce the paper's figures and test its claims (data + PNG + report)",
-                       description="Run every study of the paper (Figs. 1-4, its three checks, the ablations) and "
-                                   "write netCDF files, PNG figures and REPORT.md into a folder. Without --quick "
-                                   "the full grid runs (hours on 2 cores); --quick takes a few minutes.")
-    p.add_argument("--out", required=True, help="output folder (created if missing)")
-    p.add_argument("--quick", action="store_true", help="the small grid (minutes, what `make reproduce` runs)")
-    p.add_argument("--grid", choices=("quick", "full", "tiny"), default=None,
+    p = sub.add_parser("reproduce", help="reproduce the paper's experiments and judge its claims (data + PNG + report)",
+                       description="Run every study of the paper (Figs. 1-4, its three checks, the gravity-off "
+                                   "sphere against the strip, the ablations, the readings of its ambiguous words, "
+                                   "the dt / 2 float64 noise-floor reruns), write per-replica tables, netCDF files, "
+                                   "PNG figures, metrics.json and REPORT.md into a folder. Without --quick the "
+                                   "standard grid runs (about two hours on 2 cores); a folder that already holds "
+                                   "finished studies of the same grid, model and version is continued, not redone. "
+                                   "--report DIR re-judges a folder from its files without simulating.")
+    p.add_argument("--out", help="output folder (created if missing; continued if it holds this grid's studies)")
+    p.add_argument("--quick", action="store_true", help="the quick grid (minutes: what `make reproduce` runs)")
+    p.add_argument("--grid", choices=("quick", "standard", "tiny"), default=None,
                    help="choose the grid by name (tiny: seconds, for tests); overrides --quick")
+    p.add_argument("--report", metavar="DIR", default=None,
+                   help="only re-render DIR/REPORT.md and DIR/metrics.json from the tables and checks in DIR")
     p.add_argument("--no-progress", dest="progress", action="store_false", help="no progress messages")
     p.set_defaults(func=reproduce_command)
     return p
 
 
 def reproduce_command(args) -> int:
+    if args.report is not None:
+        from sphere_md.studies.report import report_from_dir
+
+        if not os.path.isdir(args.report):
+            raise InputError(f"--report {args.report!r} is not a folder (give a folder that `sphere-md reproduce` wrote)")
+        report_from_dir(args.report)
+        print(f"wrote {os.path.join(args.report, 'REPORT.md')} and metrics.json from the files in {args.report}")
+        return 0
+    if not args.out:
+        raise InputError("--out is required (the folder to write), unless --report DIR is given")
     from sphere_md.studies.reproduce import reproduce
 
     if os.path.exists(args.out) and not os.path.isdir(args.out):
@@ -29,7 +45,7 @@ def reproduce_command(args) -> int:
     parent = os.path.dirname(os.path.abspath(args.out))
     if not os.path.isdir(parent):
         raise InputError(f"--out {args.out!r}: its parent folder {parent!r} does not exist")
-    grid = args.grid or ("quick" if args.quick else "full")
+    grid = args.grid or ("quick" if args.quick else "standard")
     reproduce(args.out, grid, progress=args.progress)
     print(f"wrote {os.path.join(args.out, 'REPORT.md')} and the figures and data beside it")
     return 0

@@ -30,6 +30,8 @@ from scipy.spatial import cKDTree
 from sphere_md.studies import plan
 
 SPLIT = ("rotation", "free", "interacting", "n_free")
+# Bumped whenever the split or the table layout changes: tables are then rebuilt from the raw sweeps (not rerun).
+TABLE_FORMAT = 1
 TABLE_SERIES = ("kinetic_energy", "potential_energy", "dissipated_energy", "injected_energy") + SPLIT
 
 

@@ -8,7 +8,8 @@ so the tests feed them synthetic data.  Metrics of a member (from its series alo
   ke_late                               mean KE over the last LATE_FRACTION of the run
   mech_rise                             max_t [E_mech(t) - E_mech(0)] / ke_peak, E_mech = KE + PE
   ke_growth                             max_t KE / KE(0) - 1
-  t_settle                              first t > t_peak with KE < SETTLE_FRACTION ke_peak (NaN: never)
+  t_settle                              first t > t_peak with KE - ke_late < SETTLE_FRACTION (ke_peak - ke_late)
+                                        (the plan's KE < SETTLE_FRACTION ke_peak when the late KE is ~0; NaN: never)
   c_exponential, c_haff                 the plateau constants of the interacting KE's tail fits on
                                         [TAIL_START t_settle, end] (NaN: not settled, or the fit failed)
   late_rotation, late_free, late_interacting, late_n_free   their means over the late window
@@ -39,10 +40,14 @@ def member_metrics(time, series: dict) -> dict:
     k_peak = int(np.nanargmax(ke))
     ke_peak = float(ke[k_peak])
     late = t >= t[-1] - plan.LATE_FRACTION * (t[-1] - t[0])
-    below = np.flatnonzero((ke < plan.SETTLE_FRACTION * ke_peak) & (np.arange(t.size) > k_peak))
-    t_settle = float(t[below[0]]) if below.size else math.nan
+    ke_late = float(np.mean(ke[late]))
+    # the excess over the late level: KE < SETTLE_FRACTION x peak when the late KE is far below the peak (a decay
+    # to rest), and still defined when a true plateau holds more than that fraction of the peak
+    excess = plan.SETTLE_FRACTION * (ke_peak - ke_late)
+    below = np.flatnonzero((ke - ke_late < excess) & (np.arange(t.size) > k_peak))
+    t_settle = float(t[below[0]]) if below.size and below[0] < t.size - 1 else math.nan
     out = dict(ke_initial=float(ke[0]), ke_peak=ke_peak, t_peak=float(t[k_peak]), pe_released=float(pe[0] - pe[k_peak]),
-               ke_late=float(np.mean(ke[late])), mech_rise=float(np.nanmax(mech[1:] - mech[0]) / max(ke_peak, 1e-300))
+               ke_late=ke_late, mech_rise=float(np.nanmax(mech[1:] - mech[0]) / max(ke_peak, 1e-300))
                if t.size > 1 else 0.0, ke_growth=float(np.nanmax(ke) / ke[0] - 1) if ke[0] > 0 else math.nan,
                t_settle=t_settle)
     interacting = np.asarray(series.get("interacting", np.full(t.size, np.nan)), np.float64)

@@ -107,12 +107,15 @@ READINGS = {
 QUICK = Grid(name="quick", duration=80.0, dt=2e-3, record_every=100, replicas=4, radii=(5.0, 10.0, 20.0),
              n_fixed=100, radius_fixed=10.0, ns=(50, 100, 200), area_fraction=0.1, band_width=2 * 5.0 * math.pi / 4,
              ablations=("no-connection", "frame-difference"), ablation_replicas=4, gravity_off_radii=(5.0, 20.0),
-             gravity_off_duration=20.0, readings=tuple(READINGS), reading_radii=(5.0, 20.0), reading_ns=(50, 200),
-             reading_replicas=3, reading_duration=60.0, check_duration=20.0)
+             gravity_off_duration=20.0, readings=("ours", "wall dashpot gamma_w = 0.75", "m_e = m / 2",
+                                                  "initial speed 0"),
+             reading_radii=(5.0, 20.0), reading_ns=(50, 200), reading_replicas=3, reading_duration=60.0,
+             check_duration=20.0)
 # Standard: what `sphere-md reproduce` runs (about two hours on 2 cores; resumable across sessions).
 # The horizon 200 is about 4.5 settling times of the slowest member (R = 40, N = 100: t_s ~ 40-44, measured
-# on 8 replicas at dt = 2e-3 before the grid was fixed).
-STANDARD = Grid(name="standard", duration=200.0, dt=1e-3, record_every=250, replicas=10,
+# on 8 replicas at dt = 2e-3 before the grid was fixed).  dt = 2e-3 (t_c / 27) as in the quick grid: the
+# dt / 2 float64 reruns of item 3 measure what it changes.
+STANDARD = Grid(name="standard", duration=200.0, dt=2e-3, record_every=125, replicas=8,
                 radii=(5.0, 10.0, 20.0, 40.0), n_fixed=100, radius_fixed=10.0, ns=(50, 100, 200, 400),
                 area_fraction=0.1, band_width=2 * 5.0 * math.pi / 4, ablations=("no-connection", "frame-difference"),
                 ablation_replicas=8, gravity_off_radii=(5.0, 10.0, 20.0), gravity_off_duration=40.0,
@@ -121,7 +124,7 @@ STANDARD = Grid(name="standard", duration=200.0, dt=1e-3, record_every=250, repl
 TINY = Grid(name="tiny", duration=1.0, dt=2e-3, record_every=25, replicas=2, radii=(5.0, 8.0), n_fixed=12,
             radius_fixed=6.0, ns=(6, 12), area_fraction=0.02, band_width=2 * 5.0 * math.pi / 4,
             ablations=("no-connection",), ablation_replicas=2, gravity_off_radii=(5.0,), gravity_off_duration=0.5,
-            readings=("ours", "initial speed 0"), reading_radii=(5.0, 8.0), reading_ns=(6, 12), reading_replicas=2,
+            readings=("ours",), reading_radii=(5.0, 8.0), reading_ns=(6, 12), reading_replicas=2,
             reading_duration=0.5, check_duration=1.0)
 GRIDS = {"quick": QUICK, "standard": STANDARD, "tiny": TINY}
 

@@ -26,8 +26,10 @@ from sphere_md.validation import InputError
 
 
 def signature(grid, study: specs.Study, part: specs.Part | None = None) -> str:
+    """A raw part's signature (grid, study, part, version), or a table's (the table format instead of the part)."""
     return json.dumps({"grid": grid.signature(), "study": study.name, "parts": [p.to_dict() for p in study.parts],
-                       "part": None if part is None else part.to_dict(), "version": __version__}, sort_keys=True)
+                       "part": None if part is None else part.to_dict(), "version": __version__,
+                       **({"table_format": claims.TABLE_FORMAT} if part is None else {})}, sort_keys=True)
 
 
 def _check_signature(path: str, expected: str) -> xr.Dataset | None:
@@ -42,6 +44,18 @@ def _check_signature(path: str, expected: str) -> xr.Dataset | None:
         raise InputError(f"{path} was written by another grid, model or sphere_md version than this reproduction "
                          "(its reproduce_signature differs): use another --out folder or delete that file")
     return ds
+
+
+def _stale_table(path: str, expected: str) -> bool:
+    """True when the table at ``path`` differs from ``expected`` in its table format only."""
+    with xr.open_dataset(path) as ds:
+        found = ds.attrs.get("reproduce_signature")
+    if found is None:
+        return False
+    a, b = json.loads(found), json.loads(expected)
+    a.pop("table_format", None)
+    b.pop("table_format", None)
+    return a == b and found != expected
 
 
 def _params(part: specs.Part):
@@ -89,6 +103,8 @@ def run_study(grid, study: specs.Study, out_dir: str, log=None) -> xr.Dataset:
     """The study's table, from the folder if it is there (same signature), else by running its parts."""
     sig = signature(grid, study)
     table_path = os.path.join(out_dir, f"table_{study.name}.nc")
+    if os.path.exists(table_path) and _stale_table(table_path, sig):
+        os.remove(table_path)   # an older table format of the same runs: rebuilt below from the raw sweeps
     table = _check_signature(table_path, sig)
     if table is not None and table.attrs.get("status") == "complete":
         return table
