@@ -128,7 +128,9 @@ def test_from_a_run_file_with_trajectory(run, tmp_path):
     for got in (from_file, from_result):
         np.testing.assert_array_equal(got.step, frames.step)
         np.testing.assert_allclose(got.theta, frames.theta)
-        assert got.v_theta is None
+        # the recorded velocities are the run's own at each record (simulate_trajectory's checkpoints)
+        np.testing.assert_allclose(got.v_theta, frames.v_theta, rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(got.v_phi, frames.v_phi, rtol=1e-12, atol=1e-12)
     write_gsd(tmp_path / "f.gsd", from_file, PARAMS)
     with gsd_hoomd.open(str(tmp_path / "f.gsd"), mode="r") as traj:
         assert len(traj) == 4

@@ -104,13 +104,12 @@ READINGS = {
 
 # Quick: what `make reproduce` runs (minutes on 2 cores).  dt = 2e-3 is t_c / 27 (the rule is dt <= t_c / 10).
 # Four replicas decide only large effects; the report lists the rows it leaves inconclusive.
-QUICK = Grid(name="quick", duration=80.0, dt=2e-3, record_every=100, replicas=4, radii=(5.0, 10.0, 20.0),
+# The ablations are left to the standard grid (their fast, unstable members cost twice a correct member).
+QUICK = Grid(name="quick", duration=70.0, dt=2e-3, record_every=100, replicas=4, radii=(5.0, 10.0, 20.0),
              n_fixed=100, radius_fixed=10.0, ns=(50, 100, 200), area_fraction=0.1, band_width=2 * 5.0 * math.pi / 4,
-             ablations=("no-connection", "frame-difference"), ablation_replicas=4, gravity_off_radii=(5.0, 20.0),
-             gravity_off_duration=20.0, readings=("ours", "wall dashpot gamma_w = 0.75", "m_e = m / 2",
-                                                  "initial speed 0"),
-             reading_radii=(5.0, 20.0), reading_ns=(50, 200), reading_replicas=3, reading_duration=60.0,
-             check_duration=20.0)
+             ablations=(), ablation_replicas=0, gravity_off_radii=(5.0, 20.0), gravity_off_duration=20.0,
+             readings=("ours", "m_e = m / 2"), reading_radii=(5.0, 20.0), reading_ns=(50, 200), reading_replicas=3,
+             reading_duration=60.0, check_duration=20.0)
 # Standard: what `sphere-md reproduce` runs (about two hours on 2 cores; resumable across sessions).
 # The horizon 200 is about 4.5 settling times of the slowest member (R = 40, N = 100: t_s ~ 40-44, measured
 # on 8 replicas at dt = 2e-3 before the grid was fixed).  dt = 2e-3 (t_c / 27) as in the quick grid: the
@@ -127,6 +126,9 @@ TINY = Grid(name="tiny", duration=1.0, dt=2e-3, record_every=25, replicas=2, rad
             readings=("ours",), reading_radii=(5.0, 8.0), reading_ns=(6, 12), reading_replicas=2,
             reading_duration=0.5, check_duration=1.0)
 GRIDS = {"quick": QUICK, "standard": STANDARD, "tiny": TINY}
+# The studies whose noise floor is measured (dt / 2 float64 reruns), where a grid does not rerun every main and
+# ablation sweep: the quick grid reruns the two sweeps of the paper's own protocols.
+RERUN_STUDIES = {"quick": ("radius_latitude", "number")}
 
 
 @dataclasses.dataclass(frozen=True)

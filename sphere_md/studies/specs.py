@@ -157,5 +157,6 @@ def studies(grid) -> list:
     gravity_off = gravity_off_studies(grid)
     for ablation in grid.ablations:
         gravity_off += gravity_off_studies(grid, ablation)
-    reruns = [rerun_of(s) for s in main + ablations]
+    chosen = plan.RERUN_STUDIES.get(grid.name)
+    reruns = [rerun_of(s) for s in main + ablations if chosen is None or s.name in chosen]
     return main + ablations + gravity_off + reading_studies(grid) + reruns

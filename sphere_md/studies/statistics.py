@@ -297,8 +297,11 @@ def tail_fit(t, y, model) -> dict:
     """Least-squares fit of a decay to a plateau c (scipy.optimize.curve_fit, bounded trust region).
 
     "exponential": y = A exp(-(t - t0) / tau) + c;  "haff": y = A (1 + (t - t0) / tau)^-2 + c;  t0 = t[0].
-    Bounds: A >= 0, 1e-6 span < tau < 1e3 span (span = t[-1] - t[0]), c free (a negative c is kept: clipping it
-    would bias the CI of the plateau). Start: c0 = min of the last quarter, A0 = y[0] - c0, tau0 = span / 5.
+    Bounds: A >= 0, 1e-3 span < tau < span (span = t[-1] - t[0]): a decay slower than the window cannot be told
+    from a plateau, and an unbounded tau trades a slow decay against any negative c; c free (a negative c is kept:
+    clipping it would bias the CI of the plateau). Relative weights (sigma = max(|y|, 1e-3 max |y|)), so every
+    decade of the tail counts, not only its first points. Start: c0 = min of the last quarter, A0 = y[0] - c0,
+    tau0 = span / 5.
     Fewer than 4 finite points or a failed fit give ok=False and None numbers; it never raises on data.
     """
     f = _tail_model(model)
@@ -320,9 +323,10 @@ def tail_fit(t, y, model) -> dict:
     c0 = float(np.min(y[-max(1, y.size // 4):]))
     amp0 = max(float(y[0] - c0), 1e-12 * max(abs(float(y[0])), 1.0))
     try:
-        popt, _ = optimize.curve_fit(f, s, y, p0=[amp0, span / 5.0, c0], bounds=([0.0, 1e-6 * span, -np.inf],
-                                     [np.inf, 1e3 * span, np.inf]), x_scale="jac", ftol=1e-12, xtol=1e-12,
-                                     gtol=1e-12, max_nfev=20000)
+        sigma = np.maximum(np.abs(y), 1e-3 * max(float(np.max(np.abs(y))), 1e-300))
+        popt, _ = optimize.curve_fit(f, s, y, p0=[amp0, span / 5.0, c0], sigma=sigma,
+                                     bounds=([0.0, 1e-3 * span, -np.inf], [np.inf, span, np.inf]), x_scale="jac",
+                                     ftol=1e-12, xtol=1e-12, gtol=1e-12, max_nfev=20000)
     except (RuntimeError, ValueError, FloatingPointError, optimize.OptimizeWarning):
         return out
     if not np.all(np.isfinite(popt)):
