@@ -60,10 +60,7 @@ def _row(row: plan.Row, column: str, metrics: dict, floors: dict) -> dict:
         return _not_run(missing)
     if row.kind == "trend":
         (name,) = names
-        floor = floors[name]["late"] if row.quantity.startswith("late") else None
-        if floor is not None and row.quantity.endswith("/ N"):
-            floor = floor / metrics[name]["n_disks"][metrics[name]["ok"]]
-        return judge.trend_row(metrics[name], row, floor=floor)
+        return judge.trend_row(metrics[name], row)
     if row.kind == "mean":
         key = "ke_growth" if row.key == "grows_gravity_off" else "mech_rise"
         margin = plan.KE_GROWTH_MARGIN if row.key == "grows_gravity_off" else plan.ENERGY_RISE_MARGIN
@@ -121,9 +118,12 @@ def _summary(metrics: dict) -> list:
         row = {"value": float(value), "n": int(sel.sum()), "failed": int(((metrics["value"] == value) & ~ok).sum()),
                "n_disks": float(n_disks[0]) if n_disks.size else None}
         for key in ("ke_initial", "ke_peak", "t_peak", "pe_released", "ke_late", "t_settle", "late_rotation",
-                    "late_free", "late_interacting", "late_n_free", "c_exponential", "c_haff", "mech_rise"):
+                    "late_free", "late_interacting", "late_n_free", "c_exponential", "c_haff", "mech_rise",
+                    "mech_initial", "mech_final", "dissipated_final"):
             row[key] = _mean_ci(metrics[key][sel])
         row["ke_peak_per_disk"] = _mean_ci(metrics["ke_peak"][sel] / np.maximum(n_disks, 1))
+        settled = metrics["t_settle"][sel][np.isfinite(metrics["t_settle"][sel])]
+        row["t_settle_max"] = float(settled.max()) if settled.size else None
         out.append(row)
     return out
 
@@ -203,9 +203,7 @@ def evaluate(tables: dict, checks: dict) -> dict:
         if r_name not in metrics or n_name not in metrics:
             readings[reading] = _not_run([r_name, n_name])
             continue
-        # the readings' plateau uses the main grid's noise floors (same model, the same kind of member)
-        floor_r = floors.get("radius_latitude", judge.noise_floor(metrics[r_name], None))
-        floor_n = floors.get("number", judge.noise_floor(metrics[n_name], None))
+        floor_r, floor_n = (judge.noise_floor(metrics[name], None) for name in (r_name, n_name))
         rows_by_key = {row.key: row for row in plan.ROWS}
         both = {k: np.concatenate([metrics[r_name][k], metrics[n_name][k]]) for k in ("mech_rise", "ok")}
         readings[reading] = dict(

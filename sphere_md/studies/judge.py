@@ -13,6 +13,12 @@ so the tests feed them synthetic data.  Metrics of a member (from its series alo
   c_exponential, c_haff                 the plateau constants of the interacting KE's tail fits on
                                         [TAIL_START t_settle, end] (NaN: not settled, or the fit failed)
   late_rotation, late_free, late_interacting, late_n_free   their means over the late window
+  mech_initial, mech_final, dissipated_final                 E_mech(0), E_mech(T), the dissipated work W(T)
+  audit_drift_tail, audit_drift_late    max |r(t) - r(t_w)| over the tail window (the late window when there is
+                                        none) and over the late window, r = KE + PE + W - E_injected the energy
+                                        audit and t_w the window's start: the energy the numerics (integration
+                                        and float32 bookkeeping) moved within the window, i.e. the level below
+                                        which a KE cannot be told from numerical error
 """
 
 from __future__ import annotations
@@ -20,11 +26,13 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from scipy.stats import t as stats_t
 
 from sphere_md.studies import plan, statistics
 
 MEMBER_METRICS = ("ke_initial", "ke_peak", "t_peak", "pe_released", "ke_late", "mech_rise", "ke_growth", "t_settle",
-                  "c_exponential", "c_haff", "late_rotation", "late_free", "late_interacting", "late_n_free")
+                  "c_exponential", "c_haff", "late_rotation", "late_free", "late_interacting", "late_n_free",
+                  "mech_initial", "mech_final", "dissipated_final", "audit_drift_tail", "audit_drift_late")
 
 
 def _finite(x):
@@ -49,8 +57,17 @@ def member_metrics(time, series: dict) -> dict:
     out = dict(ke_initial=float(ke[0]), ke_peak=ke_peak, t_peak=float(t[k_peak]), pe_released=float(pe[0] - pe[k_peak]),
                ke_late=ke_late, mech_rise=float(np.nanmax(mech[1:] - mech[0]) / max(ke_peak, 1e-300))
                if t.size > 1 else 0.0, ke_growth=float(np.nanmax(ke) / ke[0] - 1) if ke[0] > 0 else math.nan,
-               t_settle=t_settle)
+               t_settle=t_settle, mech_initial=float(mech[0]), mech_final=float(mech[-1]),
+               dissipated_final=float(np.asarray(series["dissipated_energy"], np.float64)[-1]))
     interacting = np.asarray(series.get("interacting", np.full(t.size, np.nan)), np.float64)
+    audit = mech + np.asarray(series["dissipated_energy"], np.float64) - np.asarray(series["injected_energy"],
+                                                                                    np.float64)
+    window = t >= plan.TAIL_START * t_settle if np.isfinite(t_settle) else late
+    if window.sum() < plan.MIN_TAIL_RECORDS:
+        window = late
+    for name, mask in (("audit_drift_tail", window), ("audit_drift_late", late)):
+        drift = audit[mask] - audit[mask][0]
+        out[name] = float(np.max(np.abs(drift)))
     for model in ("exponential", "haff"):
         out[f"c_{model}"] = math.nan
     if np.isfinite(t_settle):
@@ -89,36 +106,54 @@ def _quantity(metrics: dict, quantity: str) -> np.ndarray:
     return table[quantity]
 
 
-def noise_floor(main: dict, rerun: dict | None) -> dict:
-    """The study's noise floor: the largest change of c and of the late KE between the run and its dt / 2 float64 rerun.
+def member_floors(metrics: dict, window: str) -> np.ndarray:
+    """Per member: the noise floor of a KE in the ``window`` ("tail" or "late"): max(audit drift, FLOAT32_FLOOR peak)."""
+    return np.maximum(metrics[f"audit_drift_{window}"], plan.FLOAT32_FLOOR * metrics["ke_peak"])
 
-    Members are paired by (value, replica).  Without a rerun the floor is only the float32 one
-    (FLOAT32_FLOOR x the largest peak KE) and ``measured`` is False.
+
+def noise_floor(main: dict, rerun: dict | None) -> dict:
+    """The study's noise floors (per value, from the energy audit of every member) and its dt / 2 float64 check.
+
+    ``c`` maps each value to the largest tail-window floor of its members (the plateau test's floor); ``late`` is
+    the largest late-window floor.  The rerun members (RERUN_REPLICAS replicas of the slowest value at dt / 2 in
+    float64) are each compared with the float32 replicas of the same value: ``agrees`` when every rerun's late KE
+    lies within the 95 % prediction interval of log(late KE) of those replicas (a new replica would, if the
+    numerics do not matter); beyond the chaos horizon a rerun is another draw from the ensemble, not the same
+    trajectory, so only this ensemble comparison is meaningful.
     """
-    base = plan.FLOAT32_FLOOR * float(np.nanmax(main["ke_peak"])) if main["ke_peak"].size else 0.0
-    out = {"measured": rerun is not None, "c": base, "late": base, "pairs": 0}
+    ok = main["ok"]
+    tail = member_floors(main, "tail")
+    out = {"c": {f"{v:g}": float(np.nanmax(tail[ok & (main["value"] == v)])) for v in np.unique(main["value"][ok])},
+           "late": float(np.nanmax(member_floors(main, "late")[ok])) if ok.any() else None, "reruns": [],
+           "agrees": None}
     if rerun is None:
         return out
     for k in range(rerun["value"].size):
-        match = np.flatnonzero((main["value"] == rerun["value"][k]) & (main["replica"] == rerun["replica"][k]))
-        if match.size == 0:
-            continue
-        m = int(match[0])
-        out["pairs"] += 1
-        for model in ("exponential", "haff"):
-            diff = abs(main[f"c_{model}"][m] - rerun[f"c_{model}"][k])
-            if np.isfinite(diff):
-                out["c"] = max(out["c"], float(diff))
-        diff = abs(main["ke_late"][m] - rerun["ke_late"][k])
-        if np.isfinite(diff):
-            out["late"] = max(out["late"], float(diff))
+        sel = ok & (main["value"] == rerun["value"][k])
+        logs = np.log(main["ke_late"][sel][main["ke_late"][sel] > 0])
+        entry = {"value": float(rerun["value"][k]), "replica": int(rerun["replica"][k]),
+                 "late_float64": float(rerun["ke_late"][k]), "c_haff_float64": _finite(rerun["c_haff"][k]),
+                 "within": None}
+        if logs.size >= 2 and rerun["ke_late"][k] > 0:
+            half = stats_t.ppf(0.5 + plan.CONFIDENCE / 2, logs.size - 1) * logs.std(ddof=1) * math.sqrt(1 + 1 / logs.size)
+            entry.update(low=float(np.exp(logs.mean() - half)), high=float(np.exp(logs.mean() + half)),
+                         within=bool(abs(math.log(rerun["ke_late"][k]) - logs.mean()) <= half))
+        out["reruns"].append(entry)
+    decided = [e["within"] for e in out["reruns"] if e["within"] is not None]
+    out["agrees"] = all(decided) if decided else None
     return out
 
 
-def trend_row(metrics: dict, row: plan.Row, floor: float | None = None) -> dict:
-    """A trend row: slope of log(quantity) on log(value) over the complete members (late values censored at floor)."""
+def trend_row(metrics: dict, row: plan.Row) -> dict:
+    """A trend row: slope of log(quantity) on log(value) over the complete members (late values censored at their
+    members' late-window floors, divided by N for a per-disk quantity)."""
     ok = metrics["ok"]
     y = _quantity(metrics, row.quantity)[ok]
+    floor = None
+    if row.quantity.startswith("late"):
+        floor = member_floors(metrics, "late")[ok]
+        if row.quantity.endswith("/ N"):
+            floor = floor / metrics["n_disks"][ok]
     result = statistics.trend_test(metrics["value"][ok], y, row.expected, floor=floor, confidence=plan.CONFIDENCE)
     result["n_failed_members"] = int((~ok).sum())
     return result
@@ -131,13 +166,15 @@ def plateau_row(metrics: dict, floor: dict) -> dict:
     for value in np.unique(metrics["value"][ok]):
         sel = ok & (metrics["value"] == value)
         margin = plan.PLATEAU_MARGIN * float(np.mean(metrics["ke_peak"][sel]))
+        value_floor = floor["c"][f"{value:g}"]
         fits = {model: statistics.plateau_test(metrics[f"c_{model}"][sel][np.isfinite(metrics[f"c_{model}"][sel])],
-                                               floor=floor["c"], margin=margin, confidence=plan.CONFIDENCE)
+                                               floor=value_floor, margin=margin, confidence=plan.CONFIDENCE)
                 for model in ("exponential", "haff")}
         verdicts = {fit["verdict"] for fit in fits.values()}
         verdict = verdicts.pop() if len(verdicts) == 1 else "inconclusive"
         settled = int(np.isfinite(metrics["t_settle"][sel]).sum())
-        per_value.append(dict(value=float(value), n=int(sel.sum()), settled=settled, margin=margin, verdict=verdict,
+        per_value.append(dict(value=float(value), n=int(sel.sum()), settled=settled, margin=margin, floor=value_floor,
+                              verdict=verdict,
                               exponential=fits["exponential"], haff=fits["haff"],
                               t_settle_max=_finite(np.nanmax(metrics["t_settle"][sel])) if settled else None))
     verdicts = [p["verdict"] for p in per_value]

@@ -9,7 +9,9 @@ Windows (every one fixed in time units or in multiples of a settling time, never
 * PE released by the peak: PE(0) - PE(t_peak) (gravity + elastic), so peak / released compares the KE reached
   with the fall that produced it;
 * late KE: the mean total KE over the last ``LATE_FRACTION`` of the run;
-* settling time t_s: the first record after t_peak at which the total KE is below ``SETTLE_FRACTION`` x peak;
+* settling time t_s: the first record after t_peak at which KE - late KE is below ``SETTLE_FRACTION`` x
+  (peak - late KE): the claims issue's "KE below 1e-2 of its peak" when the late KE is far below the peak, and
+  still defined when a true plateau holds more than that fraction of the peak;
 * tail window: [``TAIL_START`` x t_s, end] for the fits of the interacting KE (``A exp(-t/tau) + c`` and the
   Haff-like ``A (1 + t/tau)^-2 + c``); a member with no t_s or fewer than ``MIN_TAIL_RECORDS`` records in the
   window is "not settled" and enters no fit;
@@ -19,11 +21,14 @@ Windows (every one fixed in time units or in multiples of a settling time, never
 
 Transforms and tests: trends regress log(quantity) on log(R) (or log N) over every replica of every value
 (OLS, 95 % t interval, df = n - 2, a stratified bootstrap beside it); late values at or below the noise floor
-are censored (left out, counted), never logged.  The noise floor of a sweep is measured on ``RERUN_REPLICAS``
-replicas of its slowest member (the largest R, or the largest N) rerun at dt / 2 in float64: the largest change
-of the fitted plateau c (or of the late KE) between the two precisions, and never below ``FLOAT32_FLOOR`` x the
-member's peak KE.  A plateau is *supported* when the CI of c over replicas lies above the noise floor and above
-``PLATEAU_MARGIN`` x peak KE, *contradicted* when its upper bound lies below that margin, else inconclusive.
+are censored (left out, counted), never logged.  The noise floor of a KE in a window is the energy the numerics
+moved there: the largest change of the energy audit KE + PE + W - E_inj within the window (integration error
+and float32 bookkeeping), at least ``FLOAT32_FLOOR`` x the member's peak KE.  ``RERUN_REPLICAS`` replicas of
+each sweep's slowest member (the largest R, or the largest N) rerun at dt / 2 in float64 check the float32
+ensemble: each rerun's late KE must lie in the 95 % prediction interval of the float32 replicas (beyond the chaos
+horizon a rerun is a new draw, not the same trajectory).  A plateau is *supported* when the CI of c over
+replicas lies above the noise floor and above ``PLATEAU_MARGIN`` x peak KE, *contradicted* when its upper bound
+lies below that margin, else inconclusive.
 Multiple rows: Holm's adjustment within each model column, and the number of verdicts chance alone could flip.
 """
 

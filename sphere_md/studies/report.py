@@ -8,6 +8,8 @@ from __future__ import annotations
 
 import os
 
+import numpy as np
+
 from sphere_md.studies import evaluate as ev
 from sphere_md.studies import plan
 
@@ -31,10 +33,11 @@ def _trend_text(r: dict) -> str:
         flags.append(f"{r['n_censored']} censored")
     if not r.get("bootstrap_agrees", True):
         flags.append(f"bootstrap [{_g(r.get('bootstrap_low'))}, {_g(r.get('bootstrap_high'))}] disagrees")
-    if not r.get("monotonic", True):
+    means = [p["mean"] for p in r.get("per_value", []) if p.get("mean") is not None]
+    if len(means) > 2 and not (all(np.diff(means) > 0) or all(np.diff(means) < 0)):
         flags.append("per-value means not monotone")
     if r["verdict"] == "inconclusive" and r.get("detectable_slope") is not None:
-        flags.append(f"detectable |slope| >= {r['detectable_slope']:.2g}")
+        flags.append(f"detectable abs(slope) >= {r['detectable_slope']:.2g}")
     return text + (f" ({'; '.join(flags)})" if flags else "")
 
 
@@ -96,7 +99,7 @@ def _saturation(m: dict) -> list:
                 f"| {study} | {p['value']:g} | {p['settled']}/{p['n']} | {_ci(s.get('ke_late'))} | "
                 f"{_g((s.get('late_rotation') or {}).get('mean'))} | {_g((s.get('late_free') or {}).get('mean'))} "
                 f"({_g((s.get('late_n_free') or {}).get('mean'))}) | {_g((s.get('late_interacting') or {}).get('mean'))} | "
-                f"{_ci(p['exponential'])} | {_ci(p['haff'])} | {_g(result['floor']['c'])} | {_g(p['margin'])} | "
+                f"{_ci(p['exponential'])} | {_ci(p['haff'])} | {_g(p['floor'])} | {_g(p['margin'])} | "
                 f"**{p['verdict']}** |")
     return lines
 
@@ -138,7 +141,8 @@ def _checks(m: dict) -> list:
         ratios = ", ".join(f"{r:.6f} (dt {dt:g})" for r, dt in zip(k["relative_ratio"], k["dt"], strict=True))
         lines.append(f"| Fig. 4: unequal-speed head-on pair | the interaction adds “an additional term to the total "
                      f"kinetic energy” | (KE_after - KE_cm) / KE_rel = {ratios} vs e^2 = {k['e_squared']:.6f}; KE "
-                     f"gained {_g(k['gained'])}; sphere vs strip {_g(k['sphere_minus_strip'], 2)}; |dL| / (R sum m|v|) "
+                     f"gained {_g(k['gained'])}; sphere vs strip {_g(k['sphere_minus_strip'], 2)}; "
+                     f"norm(dL) / (R sum m norm(v)) "
                      f"{_g(k['angular_momentum_change'], 2)}; off the equator {_g(k['max_theta_deviation'], 2)} rad | "
                      f"within {_g(k['tolerance'])} of e^2 | **{k['verdict']}** |")
     return lines
@@ -170,17 +174,23 @@ def _readings(m: dict) -> list:
     return lines
 
 
+def _late_nonrotational(v: dict) -> str:
+    late, rotation = v["ke_late"].get("mean"), v["late_rotation"].get("mean")
+    return "–" if late is None or rotation is None else _g(late - rotation)
+
+
 def _per_value(m: dict) -> list:
     lines = ["| study | value | N | members (failed) | peak KE [CI] | peak KE / N | t_peak | PE released | late KE [CI] "
-             "| slowest t_s |", "|" + "---|" * 10]
+             "| late KE - rigid rotation | E_mech(0) -> E_mech(T) | W(T) | slowest t_s |", "|" + "---|" * 13]
     for study, s in m["studies"].items():
         if study.startswith("reading__"):
             continue
         for v in s["summary"]:
-            t_s = v["t_settle"]
             lines.append(f"| {study} | {v['value']:g} | {_g(v['n_disks'])} | {v['n']} ({v['failed']}) | "
                          f"{_ci(v['ke_peak'])} | {_ci(v['ke_peak_per_disk'])} | {_g(v['t_peak']['mean'])} | "
-                         f"{_g(v['pe_released']['mean'])} | {_ci(v['ke_late'])} | {_g(t_s.get('ci_high'))} |")
+                         f"{_g(v['pe_released']['mean'])} | {_ci(v['ke_late'])} | {_late_nonrotational(v)} | "
+                         f"{_g(v['mech_initial']['mean'], 5)} -> {_g(v['mech_final']['mean'], 5)} | "
+                         f"{_g(v['dissipated_final']['mean'], 5)} | {_g(v['t_settle_max'])} |")
     return lines
 
 
@@ -199,16 +209,17 @@ def render(m: dict) -> str:
         f"T = {g.get('duration')} ({g.get('reading_duration')} for the readings, {g.get('gravity_off_duration')} "
         f"gravity off); radii {g.get('radii')} at N = {g.get('n_fixed')}; N {g.get('ns')} at R = "
         f"{g.get('radius_fixed')}; fixed band width {_g(g.get('band_width'))} d; fixed area fraction "
-        f"{g.get('area_fraction')}. Zero net L_z at t = 0, initial speed 1. The noise floors come from "
-        f"{plan.RERUN_REPLICAS} replicas of each sweep's slowest member rerun at dt / 2 in float64.",
+        f"{g.get('area_fraction')}. Zero net L_z at t = 0, initial speed 1. Noise floors from the energy audit of "
+        f"every member; {plan.RERUN_REPLICAS} replicas of each sweep's slowest member rerun at dt / 2 in float64 "
+        "check the float32 ensemble.",
         "",
         "The paper's figures are not in its source (empty includegraphics), so no curve can be compared point by "
         "point: each claim is tested as worded. Verdicts: **supported** (the 95 % interval lies on the paper's "
         "side), **contradicted** (on the other side), **inconclusive** (it straddles; the smallest detectable "
         "effect is printed). Trends regress log(quantity) on log(R) or log(N) over every replica (t interval, "
         "df = n - 2; a stratified bootstrap beside it); late values at or below the noise floor are censored. "
-        f"Windows: late = last {plan.LATE_FRACTION:.0%} of the run; t_s = first time after the peak with KE < "
-        f"{plan.SETTLE_FRACTION:g} x peak; tail fits on [{plan.TAIL_START:g} t_s, T]. Plan: "
+        f"Windows: late = last {plan.LATE_FRACTION:.0%} of the run; t_s = first time after the peak with KE - late KE "
+        f"< {plan.SETTLE_FRACTION:g} (peak - late KE); tail fits on [{plan.TAIL_START:g} t_s, T]. Plan: "
         "`sphere_md/studies/plan.py`.",
         "",
         "## The claims",
@@ -268,9 +279,18 @@ def render(m: dict) -> str:
         "",
         "## Noise floors and cost",
         "",
-        "| study | floor measured | c floor | late-KE floor | wall time [s] |",
-        "|---|---|---|---|---|",
-        *[f"| {s} | {'yes' if f['measured'] else 'no (float32 floor only)'} | {_g(f['c'])} | {_g(f['late'])} | "
+        "The floor of a KE in a window is the energy the numerics moved there: the largest change of the energy "
+        "audit KE + PE + W within the window (integration error and float32 bookkeeping), and at least "
+        f"{plan.FLOAT32_FLOOR:g} x the member's peak KE. The dt / 2 float64 reruns check the float32 ensemble: "
+        "each rerun's late KE must fall in the 95 % prediction interval of the float32 replicas of its value.",
+        "",
+        "| study | tail floor per value | late floor (max) | dt / 2 float64 reruns: late KE (interval) | agrees | "
+        "wall time [s] |",
+        "|---|---|---|---|---|---|",
+        *[f"| {s} | {', '.join(f'{k}: {_g(v)}' for k, v in f['c'].items())} | {_g(f['late'])} | "
+          + ("; ".join(f"R/N {e['value']:g} #{e['replica']}: {_g(e['late_float64'])} ({_g(e.get('low'))}, "
+                       f"{_g(e.get('high'))})" for e in f["reruns"]) or "not rerun")
+          + f" | {'–' if f['agrees'] is None else ('yes' if f['agrees'] else '**no**')} | "
           f"{_g(m['studies'][s]['wall_time_s'], 4)} |" for s, f in m["floors"].items()],
     ]
     return "\n".join(lines) + "\n"
