@@ -42,7 +42,8 @@ def add_parser(sub):
                         "rewriting the resumed file")
     p.add_argument("--init", default=None,
                    help="start from the final state of a file this tool wrote (disks and geometry from the file)")
-    p.add_argument("--trajectory", action="store_true", help="also store positions at every record")
+    p.add_argument("--trajectory", action="store_true", help="also store positions and velocities at every record "
+                   "(trajectory_theta, trajectory_phi, trajectory_v_theta, trajectory_v_phi)")
     add_checkpoint_options(p)
     add_model_options(p, bidisperse=True)
     add_run_options(p)

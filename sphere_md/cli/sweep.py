@@ -48,7 +48,8 @@ def add_parser(sub):
     g.add_argument("--band-width", type=_float, default=None,
                    help="instead of --latitude: arc length W between the parallels in d, the same at every radius "
                         "(latitude = W / 2R per radius)")
-    p.add_argument("--trajectory", action="store_true", help="also store positions at every record")
+    p.add_argument("--trajectory", action="store_true", help="also store positions and velocities at every record "
+                   "(trajectory_theta, trajectory_phi, trajectory_v_theta, trajectory_v_phi)")
     d = p.add_argument_group("several hosts (docs/scaling.md)")
     d.add_argument("--distributed", action="store_true",
                    help="call jax.distributed.initialize() first: one process per host, the members sharded over "
