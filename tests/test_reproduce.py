@@ -106,3 +106,15 @@ def test_tables_split_the_kinetic_energy(reproduced):
         total = (t.rotation + t.free + t.interacting).values
         # float32 storage of each part: the sum equals the KE to float32 rounding
         np.testing.assert_allclose(total, t.kinetic_energy.values, rtol=2e-5, atol=1e-5)
+
+
+COMMITTED = os.path.join(os.path.dirname(os.path.dirname(__file__)), "docs", "results", "reproduce")
+
+
+@pytest.mark.skipif(not os.path.exists(os.path.join(COMMITTED, "REPORT.md")), reason="no committed standard grid")
+def test_the_committed_report_is_computed_from_the_committed_tables(tmp_path):
+    # the standard grid's REPORT.md on main is exactly what its committed tables and checks give
+    copy = tmp_path / "committed"
+    shutil.copytree(COMMITTED, copy)
+    assert main(["reproduce", "--report", str(copy)]) == 0
+    assert (copy / "REPORT.md").read_text() == open(os.path.join(COMMITTED, "REPORT.md")).read()

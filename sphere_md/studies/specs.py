@@ -147,7 +147,9 @@ def reading_studies(grid) -> list:
 
 
 def studies(grid) -> list:
-    """Every study of ``grid`` in run order: main sweeps, ablations, gravity off, readings, then the reruns."""
+    """Every study of ``grid`` in run order: what the correct model's rows need first (main sweeps, gravity off,
+    their reruns), then the readings, then the ablations with their reruns, so that an interrupted grid has
+    judged the paper's claims before it spends time on the mistakes."""
     main = [_radius_study(grid, p, "none", grid.replicas) for p in plan.RADIUS_PROTOCOLS]
     main.append(_number_study(grid, "none", grid.replicas))
     ablations = []
@@ -155,8 +157,8 @@ def studies(grid) -> list:
         ablations.append(_radius_study(grid, "latitude", ablation, grid.ablation_replicas))
         ablations.append(_number_study(grid, ablation, grid.ablation_replicas))
     gravity_off = gravity_off_studies(grid)
-    for ablation in grid.ablations:
-        gravity_off += gravity_off_studies(grid, ablation)
+    ablations_off = [s for ablation in grid.ablations for s in gravity_off_studies(grid, ablation)]
     chosen = plan.RERUN_STUDIES.get(grid.name)
-    reruns = [rerun_of(s) for s in main + ablations if chosen is None or s.name in chosen]
-    return main + ablations + gravity_off + reading_studies(grid) + reruns
+    reruns = [rerun_of(s) for s in main if chosen is None or s.name in chosen]
+    ablation_reruns = [rerun_of(s) for s in ablations if chosen is None or s.name in chosen]
+    return main + gravity_off + reruns + reading_studies(grid) + ablations + ablations_off + ablation_reruns
