@@ -71,7 +71,8 @@ def test_one_changed_value_changes_the_number_and_the_verdict(reproduced, tmp_pa
     key = f"| {next(r.claim for r in plan.ROWS if r.key == 'peak_vs_radius_latitude')} |"
     old, new = (next(line for line in lines if line.startswith(key)) for lines in (before, after))
     assert old != new
-    assert "**contradicted**" in new.split(" | ")[5]
+    header = next(line for line in after if line.startswith("| claim |")).split(" | ")
+    assert "**contradicted**" in new.split(" | ")[header.index("verdict")]
     tables, checks = evaluate.load_folder(copy)
     slope = evaluate.evaluate(tables, checks)["rows"]["none"]["peak_vs_radius_latitude"]["slope"]
     assert slope > 5 and f"{slope:+.3f}" in new

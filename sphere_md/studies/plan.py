@@ -153,6 +153,7 @@ class Row:
     expected: int
     studies: tuple
     trivial: str = ""
+    protocol: str = ""
 
 
 RADIUS_PROTOCOLS = {
@@ -160,48 +161,50 @@ RADIUS_PROTOCOLS = {
     "band_width": "fixed band width, N fixed (ours)",
     "area_fraction": "fixed area fraction, N grows with the band (ours)",
 }
+NUMBER_PROTOCOL = "fixed R, N varies (the paper's protocol)"
 _FALL = "the band widens with R at fixed latitude, so the fall height and the PE released grow with R"
 
 ROWS = (
     Row("grows_gravity_off", "KE grows (gravity off)", "contrarily to flat spaces, this kinetic energy increases",
         "mean", "max KE / KE(0) - 1 on the sphere, gravity off, zero L_z", +1, ("gravity_off_sphere",),
         "none: with gravity off nothing but the contacts can change the KE, and KE <= KE(0) is a theorem of the "
-        "correct model"),
+        "correct model", "gravity off (ours: the experiment the paper's words imply)"),
     Row("grows_sphere_vs_strip", "late KE higher on the sphere than on the strip (gravity off)",
         "unlike plane spaces", "ratio", "late KE, sphere / strip of the same area and N", +1,
-        ("gravity_off_sphere", "gravity_off_strip")),
+        ("gravity_off_sphere", "gravity_off_strip"), "", "gravity off, same area and N (ours)"),
     Row("mech_grows", "E_mech grows (gravity on)", "the total kinetic energy ... increases", "mean",
         "max_t [E_mech(t) - E_mech(0)] / max KE, every member of every sweep", +1,
         ("radius_latitude", "radius_band_width", "radius_area_fraction", "number"),
-        "KE itself rises while the disks fall (PE -> KE); only a rise of E_mech = KE + PE needs energy creation"),
+        "KE itself rises while the disks fall (PE -> KE); only a rise of E_mech = KE + PE needs energy creation",
+        "all four sweeps"),
     Row("plateau", "stabilises at a nonzero value", "stabilize at a value ... different from zero", "plateau",
         "c of the interacting KE's tail fits (exponential and Haff + c), per member", +1,
-        ("radius_latitude", "radius_band_width", "radius_area_fraction", "number")),
+        ("radius_latitude", "radius_band_width", "radius_area_fraction", "number"), "", "all four sweeps"),
 ) + tuple(
     Row(f"peak_vs_radius_{p}", f"maximum KE lower for larger R [{p}]", "for increasing radius ... the maximum of "
         "the kinetic energy is lower", "trend", "peak KE", -1, (f"radius_{p}",),
         _FALL if p == "latitude" else ("N grows with R here, so the total KE grows with R" if p == "area_fraction"
-                                       else ""))
+                                       else ""), RADIUS_PROTOCOLS[p])
     for p in RADIUS_PROTOCOLS
 ) + tuple(
     Row(f"peak_per_release_vs_radius_{p}", f"peak KE / PE released by then, vs R [{p}]", "(ours: the fall removed)",
-        "trend", "peak KE / (PE(0) - PE(t_peak))", -1, (f"radius_{p}",))
+        "trend", "peak KE / (PE(0) - PE(t_peak))", -1, (f"radius_{p}",), "", RADIUS_PROTOCOLS[p])
     for p in RADIUS_PROTOCOLS
 ) + (
     Row("peak_vs_n_total", "maximum KE larger for more disks (total)", "for an increasing number of disks the "
         "resulting maximum kinetic energy is larger", "trend", "peak KE", +1, ("number",),
-        "the total KE is extensive: it grows like N at equal KE per disk"),
+        "the total KE is extensive: it grows like N at equal KE per disk", NUMBER_PROTOCOL),
     Row("peak_vs_n_per_disk", "maximum KE larger for more disks (per disk)", "(the non-trivial reading)", "trend",
-        "peak KE / N", +1, ("number",)),
+        "peak KE / N", +1, ("number",), "", NUMBER_PROTOCOL),
 ) + tuple(
     Row(f"late_vs_radius_{p}", f"late KE higher for smaller R [{p}]", "this value ... is higher for ... smaller "
-        "sphere radii", "trend", "late KE", -1, (f"radius_{p}",))
+        "sphere radii", "trend", "late KE", -1, (f"radius_{p}",), "", RADIUS_PROTOCOLS[p])
     for p in RADIUS_PROTOCOLS
 ) + (
     Row("late_vs_n_total", "late KE higher for more disks (total)", "higher for larger numbers of disks", "trend",
-        "late KE", +1, ("number",), "the total KE is extensive"),
+        "late KE", +1, ("number",), "the total KE is extensive", NUMBER_PROTOCOL),
     Row("late_vs_n_per_disk", "late KE higher for more disks (per disk)", "(the non-trivial reading)", "trend",
-        "late KE / N", +1, ("number",)),
+        "late KE / N", +1, ("number",), "", NUMBER_PROTOCOL),
 )
 ROW_KEYS = tuple(row.key for row in ROWS)
 

@@ -72,12 +72,13 @@ def _verdict(r: dict) -> str:
 
 def _claims_table(m: dict) -> list:
     columns = list(m["rows"])
-    head = ["claim", "the paper says", "quantity", "n, df", "correct model: estimate [95 % CI]", "verdict",
+    head = ["claim", "the paper says", "quantity", "protocol", "n, df", "correct model: estimate [95 % CI]", "verdict",
             "Holm p"] + [f"ablation {c}" for c in columns[1:]] + ["what the protocol makes trivial"]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for row in plan.ROWS:
         r = m["rows"]["none"][row.key]
-        cells = [row.claim, f"“{row.paper}”", row.quantity, _n_df(row, r), _estimate(row, r), _verdict(r),
+        cells = [row.claim, f"“{row.paper}”", row.quantity, row.protocol or "–", _n_df(row, r), _estimate(row, r),
+                 _verdict(r),
                  _g(r.get("p_holm"), 2)]
         for c in columns[1:]:
             a = m["rows"][c][row.key]
