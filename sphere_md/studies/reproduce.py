@@ -73,8 +73,9 @@ ROWS = (("kinetic_energy", "total kinetic energy [m g d]"), ("interacting", "int
         ("mechanical_energy", "KE + PE [m g d]"))
 
 
-def figures(out_dir, tables, grid, progress) -> None:
-    """Figs. 1-4 (Fig. 1 needs the raw fixed-latitude sweep; Fig. 4 simulates one oblique collision)."""
+def figures(out_dir, tables, grid, progress, raw_dir=None) -> None:
+    """Figs. 1-4 into ``out_dir`` (Fig. 1 needs the raw fixed-latitude sweep, in ``raw_dir`` or ``out_dir/raw``;
+    Fig. 4 simulates one oblique collision)."""
     from sphere_md import plots
     from sphere_md.studies.mechanism import collision_data
 
@@ -98,7 +99,7 @@ def figures(out_dir, tables, grid, progress) -> None:
         plots.figure_ke_curves(cols, os.path.join(out_dir, "fig_gravity_off.png"),
                                rows=(("kinetic_energy", "total kinetic energy [m g d]"),),
                                suptitle="Gravity off: the sphere against the strip of the same area")
-    raw = os.path.join(out_dir, "raw", "radius_latitude__0.nc")
+    raw = os.path.join(raw_dir or os.path.join(out_dir, "raw"), "radius_latitude__0.nc")
     if os.path.exists(raw):
         with xr.open_dataset(raw) as ds:
             member = ds.sel(radius=grid.radius_fixed if grid.radius_fixed in ds.radius.values else ds.radius.values[0]
