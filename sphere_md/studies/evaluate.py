@@ -92,13 +92,8 @@ def _row(row: plan.Row, column: str, metrics: dict, floors: dict) -> dict:
 
 def _all_agree(parts: list) -> dict:
     verdicts = [p["verdict"] for p in parts]
-    if verdicts and all(v == "supported" for v in verdicts):
-        verdict = "supported"
-    elif verdicts and all(v == "contradicted" for v in verdicts):
-        verdict = "contradicted"
-    else:
-        verdict = "inconclusive"
-    return dict(verdict=verdict, per_value=parts, counts={v: verdicts.count(v) for v in statistics.VERDICTS})
+    return dict(verdict=statistics.combined_verdict(verdicts), per_value=parts,
+                counts={v: verdicts.count(v) for v in statistics.VERDICTS})
 
 
 def _mean_ci(values) -> dict:

@@ -170,21 +170,14 @@ def plateau_row(metrics: dict, floor: dict) -> dict:
         fits = {model: statistics.plateau_test(metrics[f"c_{model}"][sel][np.isfinite(metrics[f"c_{model}"][sel])],
                                                floor=value_floor, margin=margin, confidence=plan.CONFIDENCE)
                 for model in ("exponential", "haff")}
-        verdicts = {fit["verdict"] for fit in fits.values()}
-        verdict = verdicts.pop() if len(verdicts) == 1 else "inconclusive"
+        verdict = statistics.combined_verdict(fit["verdict"] for fit in fits.values())
         settled = int(np.isfinite(metrics["t_settle"][sel]).sum())
         per_value.append(dict(value=float(value), n=int(sel.sum()), settled=settled, margin=margin, floor=value_floor,
                               verdict=verdict,
                               exponential=fits["exponential"], haff=fits["haff"],
                               t_settle_max=_finite(np.nanmax(metrics["t_settle"][sel])) if settled else None))
     verdicts = [p["verdict"] for p in per_value]
-    if verdicts and all(v == "supported" for v in verdicts):
-        verdict = "supported"
-    elif verdicts and all(v == "contradicted" for v in verdicts):
-        verdict = "contradicted"
-    else:
-        verdict = "inconclusive"
-    return dict(verdict=verdict, per_value=per_value, floor=floor,
+    return dict(verdict=statistics.combined_verdict(verdicts), per_value=per_value, floor=floor,
                 counts={v: verdicts.count(v) for v in statistics.VERDICTS})
 
 

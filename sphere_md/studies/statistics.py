@@ -256,6 +256,15 @@ def plateau_test(c_values, *, floor, margin, confidence=0.95) -> dict:
     return out
 
 
+def combined_verdict(verdicts) -> str:
+    """One verdict for several parts (values, studies): decided only when every part agrees, else inconclusive."""
+    verdicts = list(verdicts)
+    for word in ("supported", "contradicted"):
+        if verdicts and all(v == word for v in verdicts):
+            return word
+    return "inconclusive"
+
+
 def holm(p_values) -> list:
     """Holm-Bonferroni step-down adjusted p-values, in the input order.
 
