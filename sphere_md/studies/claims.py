@@ -141,7 +141,10 @@ def member_table(parts, *, value_dim: str, study: str, attrs: dict | None = None
     first = parts[0].attrs
     table.attrs.update({k: first[k] for k in ("dt", "gravity", "ablation", "x64", "integrator", "speed",
                                               "zero_momentum", "flat") if k in first})
-    table.attrs.update(study=study, value_dim=value_dim, format="sphere_md", kind="claims_table", **(attrs or {}))
+    from sphere_md.io import library_versions
+
+    table.attrs.update(study=study, value_dim=value_dim, format="sphere_md", kind="claims_table", **library_versions(),
+                       **(attrs or {}))
     for name in TABLE_SERIES:
         table[name].attrs["units"] = "1" if name == "n_free" else "m g d"
     return table
