@@ -98,6 +98,28 @@ def test_wall_contact_is_not_free():
     assert np.all(split["n_free"] == 0)
 
 
+def test_a_member_stopped_by_a_guard_is_split_and_counted():
+    # records from the fault on are NaN (ensembles); the split must not fail, and the member is left out
+    radius, latitude = 10.0, np.radians(45.0)
+    time = np.linspace(0.0, 2.0, 9)
+    theta = np.full((9, 2), np.pi / 2)
+    phi = np.array([0.0, 1.0]) * np.ones((9, 1))
+    v = np.full((9, 2), 0.1)
+    theta[5:], phi[5:], v[5:] = np.nan, np.nan, np.nan
+    split = claims.split_kinetic_energy(theta, phi, v, v, active=np.ones(2, bool), diameter=1.0, mass=1.0,
+                                        radius=radius, latitude=latitude, gravity=1.0, time=time)
+    assert np.all(np.isfinite(split["interacting"][:5])) and np.all(np.isnan(split["interacting"][5:]))
+    table = synthetic_table("radius_latitude", "radius", (5.0, 10.0, 20.0), peak=lambda r: 100 / r)
+    ke = table.kinetic_energy.values.copy()
+    ke[0] = np.nan
+    table["kinetic_energy"] = (("member", "time"), ke)
+    status = table.status.values.copy()
+    status[0] = "failed: non-finite position or velocity at step 10 (disk 0)"
+    table["status"] = ("member", status)
+    row = _rows({"radius_latitude": table})["peak_vs_radius_latitude"]
+    assert row["n"] == 23 and row["n_failed_members"] == 1 and row["verdict"] == "supported"
+
+
 def test_sweep_trajectory_velocities_give_the_kinetic_energy():
     import sphere_md as sm
     from sphere_md.ensembles import sweep

@@ -45,6 +45,8 @@ def member_metrics(time, series: dict) -> dict:
     ke = np.asarray(series["kinetic_energy"], np.float64)
     pe = np.asarray(series["potential_energy"], np.float64)
     mech = ke + pe
+    if not np.isfinite(ke).any():
+        return {name: math.nan for name in MEMBER_METRICS}
     k_peak = int(np.nanargmax(ke))
     ke_peak = float(ke[k_peak])
     late = t >= t[-1] - plan.LATE_FRACTION * (t[-1] - t[0])
