@@ -198,8 +198,9 @@ def _per_value(m: dict) -> list:
 def render(m: dict) -> str:
     """REPORT.md text from metrics (a pure function)."""
     g = m["grid"]
-    inconclusive = [row.claim for row in plan.ROWS if m["rows"]["none"][row.key].get("verdict") == "inconclusive"]
-    not_run = [row.claim for row in plan.ROWS if m["rows"]["none"][row.key].get("verdict") == "not run"]
+    by_verdict = {v: [row.claim for row in plan.ROWS if m["rows"]["none"][row.key].get("verdict") == v]
+                  for v in ("supported", "contradicted", "inconclusive", "not run")}
+    inconclusive, not_run = by_verdict["inconclusive"], by_verdict["not run"]
     short = [f"{s} (slowest t_s {_g(h['t_settle_max'])}, T = {_g(h['time_end'])}, {h['n_unsettled']} unsettled)"
              for s, h in m["horizon"].items() if not h["enough"]]
     lines = [
@@ -230,6 +231,9 @@ def render(m: dict) -> str:
         f"{m['multiplicity']['decided_rows']} decided cells; at 95 % confidence chance alone could flip about "
         f"{m['multiplicity']['expected_by_chance']:.1f} of them. Holm's adjustment is applied within each column "
         "(a verdict marked “not after Holm” loses its significance there).",
+        "",
+        "Correct model, in short: " + "; ".join(f"**{v}**: " + ", ".join(claims) for v, claims in by_verdict.items()
+                                                 if claims and v != "not run") + ".",
         "",
         ("Rows this grid cannot decide: " + "; ".join(inconclusive) + ".") if inconclusive else
         "Every row run here is decided.",
