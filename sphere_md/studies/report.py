@@ -52,7 +52,8 @@ def _estimate(row: plan.Row, r: dict) -> str:
         return "; ".join(f"R = {p['value']:g}: {_g(p.get('ratio'))} [{_g(p.get('ratio_low'))}, {_g(p.get('ratio_high'))}]"
                          for p in r["per_value"])
     c = r["counts"]
-    return f"{c['supported']} supported / {c['contradicted']} contradicted / {c['inconclusive']} inconclusive values"
+    parts = "studies" if row.kind == "plateau" else "values"
+    return f"{c['supported']} supported / {c['contradicted']} contradicted / {c['inconclusive']} inconclusive {parts}"
 
 
 def _n_df(row: plan.Row, r: dict) -> str:
@@ -60,7 +61,7 @@ def _n_df(row: plan.Row, r: dict) -> str:
         return "–"
     if row.kind in ("trend", "mean"):
         return f"{r.get('n')}, {r.get('df')}"
-    return f"{sum(r['counts'].values())} values"
+    return f"{sum(r['counts'].values())} {'studies' if row.kind == 'plateau' else 'values'}"
 
 
 def _verdict(r: dict) -> str:
