@@ -48,11 +48,12 @@ def contacts_per_record(theta, phi, diameter, radius, latitude):
     touching = (radius * (theta_bot - theta) < diameter / 2) | (radius * (theta - theta_top) < diameter / 2)
     # chord of the largest contact distance: pairs of the tree, then the exact geodesic test
     reach = 2 * radius * np.sin(min(diameter.max() / (2 * radius), np.pi / 2))
+    normals = _unit(theta, phi)   # (time, particle, 3), once for every record
     for k in range(theta.shape[0]):
         if not (np.all(np.isfinite(theta[k])) and np.all(np.isfinite(phi[k]))):
             touching[k] = True   # a member stopped by a guard records NaN from its fault on: nothing is free there
             continue
-        n = _unit(theta[k], phi[k])
+        n = normals[k]
         pairs = cKDTree(radius * n).query_pairs(reach * (1 + 1e-9), output_type="ndarray")
         if pairs.size == 0:
             continue

@@ -33,6 +33,7 @@ import xarray as xr
 
 from sphere_md.params import Params, pair_contact_time, pair_restitution
 from sphere_md.simulation import simulate
+from sphere_md.space import to_embedded
 from sphere_md.state import make_state
 
 NOMINAL_GAP = 0.2   # [d] surface gap at t = 0 (rounded up so the contact starts at start_phase of a step)
@@ -43,11 +44,7 @@ def _angular_momentum(theta, phi, v_theta, v_phi, mass, radius, flat):
     """L = R sum m n x v (sphere, 3-vector); on the strip [0, 0, R P_x] (its analogue, documented)."""
     if flat:
         return np.array([0.0, 0.0, radius * float(np.sum(mass * v_phi))])
-    st, ct, sp, cp = np.sin(theta), np.cos(theta), np.sin(phi), np.cos(phi)
-    n = np.stack([st * cp, st * sp, ct], -1)
-    e_theta = np.stack([ct * cp, ct * sp, -st], -1)
-    e_phi = np.stack([-sp, cp, np.zeros_like(phi)], -1)
-    v = v_theta[:, None] * e_theta + v_phi[:, None] * e_phi
+    n, v = (np.asarray(x) for x in to_embedded(theta, phi, v_theta, v_phi, radius, flat=False))
     return radius * np.sum(mass[:, None] * np.cross(n, v), axis=0)
 
 

@@ -16,6 +16,7 @@ import os
 import numpy as np
 
 from sphere_md.studies import judge, plan, statistics
+from sphere_md.studies.specs import reading_slug
 
 CHECK_FILES = ("check_fall.nc", "check_head_on.nc", "check_flat.nc", "fig4_collision.nc")
 
@@ -191,15 +192,13 @@ def evaluate(tables: dict, checks: dict) -> dict:
         rows[column] = {row.key: _row(row, column, metrics, floors) for row in plan.ROWS}
         _holm(rows[column])
     readings = {}
+    rows_by_key = {row.key: row for row in plan.ROWS}
     for reading in grid.get("readings", []):
-        from sphere_md.studies.specs import reading_slug
-
         r_name, n_name = (f"reading__{reading_slug(reading)}__{k}" for k in ("radius", "number"))
         if r_name not in metrics or n_name not in metrics:
             readings[reading] = _not_run([r_name, n_name])
             continue
         floor_r, floor_n = (judge.noise_floor(metrics[name], None) for name in (r_name, n_name))
-        rows_by_key = {row.key: row for row in plan.ROWS}
         both = {k: np.concatenate([metrics[r_name][k], metrics[n_name][k]]) for k in ("mech_rise", "ok")}
         readings[reading] = dict(
             growth=judge.mean_row(both["mech_rise"][both["ok"].astype(bool)], plan.ENERGY_RISE_MARGIN),

@@ -19,7 +19,6 @@ import xarray as xr
 from sphere_md._version import __version__
 from sphere_md.io import write_netcdf
 from sphere_md.studies import plan, runner, specs
-from sphere_md.studies.plan import GRIDS  # noqa: F401  (the grids by name, for the CLI and the tests)
 from sphere_md.studies.report import report_from_dir
 
 
