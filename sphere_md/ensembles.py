@@ -396,6 +396,8 @@ def members_dataset(result: MembersResult, *, params: Params, radii, ns, replica
     series = result.series
     data = {}
     for name in SERIES:
+        if name == "ablation_energy" and params.ablation == "none":
+            continue      # written only with an ablation on (as in a run file)
         data[name] = (MEMBER_DIMS + ("time",), _member_reshape(series[name], grid))
     data["max_pair_dissipative_power"] = (MEMBER_DIMS + ("time",), _member_reshape(series["max_pair_power"], grid))
     if "trajectory_theta" in series:
@@ -430,7 +432,7 @@ def members_dataset(result: MembersResult, *, params: Params, radii, ns, replica
     ds["active"].attrs["long_name"] = "1 for a real disk, 0 for a padding slot (per n)"
     ds["member_status"].attrs["long_name"] = "complete, running, or failed: <why> at step <k> (disk <i>)"
     for name in SERIES:
-        if ds[name].dtype.kind != "f":
+        if name in ds and ds[name].dtype.kind != "f":
             ds[name].attrs["missing_value_note"] = "-1 at records from a member's fault on"
     if "latitude" in ds:
         ds["latitude"].attrs.update(units="degree", long_name="latitude of the parallels, W / 2R")
@@ -576,6 +578,9 @@ def resume_sweep(ds: xr.Dataset, *, callback=None, shard: bool = True, attrs: di
     names = list(SERIES) + ["max_pair_power"] + (list(TRAJECTORY_SERIES) if int(a["trajectory"]) else [])
     for name in names:
         var = "max_pair_dissipative_power" if name == "max_pair_power" else name
+        if var == "ablation_energy" and var not in ds and str(a.get("ablation", "none")) == "none":
+            previous[name] = np.zeros((n_members,) + ds.time.shape, ds["kinetic_energy"].dtype)  # only with one
+            continue
         if var not in ds:
             raise FileFormatError(f"{where} lacks the series {var}; it cannot be resumed")
         values = ds[var].values

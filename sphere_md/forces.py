@@ -30,6 +30,7 @@ from typing import NamedTuple
 
 import jax.numpy as jnp
 
+from sphere_md import ablations
 from sphere_md.params import Params, theta_bounds, wall_damping
 from sphere_md.space import chart_theta, frame_of, height, pair_geometry, up_tangent
 
@@ -50,6 +51,12 @@ class Interactions(NamedTuple):
     torque              with spin (:mod:`sphere_md.rotation`): torque about each disk's normal (N,) [m g d]
     spring              with spin: the contacts' tangential springs xi after the step (per half-list slot)
     spring_removed      with spin: spring energy removed by resets in this evaluation [m g d] (dissipated)
+    ablation_power      sum_i (F_i^ablation - F_i^correct) . v_i of the pair law's ablation (0 without one) [same
+                        units as the powers]; the integrators add what their own part of an ablation injects
+    radial_load         per disk, sum_j F_n,ij sin(s_ij / 2R) (the chord family's radial load, else 0) (N,) [m g]
+
+    With an ablation (:mod:`sphere_md.ablations`) ``force`` is the ablated model's, while dissipated_power,
+    potential_energy, n_contacts and the overlaps are the correct model's at the same state.
     """
 
     force: jnp.ndarray
@@ -64,6 +71,8 @@ class Interactions(NamedTuple):
     torque: jnp.ndarray | None = None
     spring: jnp.ndarray | None = None
     spring_removed: jnp.ndarray | None = None
+    ablation_power: jnp.ndarray | None = None
+    radial_load: jnp.ndarray | None = None
 
 
 def pair_constants(diam_i, diam_j, mass_i, mass_j):
@@ -72,32 +81,20 @@ def pair_constants(diam_i, diam_j, mass_i, mass_j):
     return 0.5 * (diam_i + diam_j), 2.0 * mass_i * mass_j / (mass_i + mass_j)
 
 
-def contact_pair_terms(pos_i, pos_j, vel_i, vel_j, diam_i, diam_j, mass_i, mass_j, pair_mask, params: Params,
-                       frames_i=None, frames_j=None):
-    """The disk-disk law for a batch of (i, j) rows, broadcast over leading axes.
+def contact_pair_terms(pos_i, pos_j, vel_i, vel_j, diam_i, diam_j, mass_i, mass_j, pair_mask, params: Params):
+    """The disk-disk law for a batch of (i, j) rows, broadcast over leading axes (the correct law; the ablations
+    evaluated from each end are :func:`sphere_md.ablations.ablated_pair_end`).
 
     Returns (force_i (..., 3), dissipative_power_i (...), elastic_energy (...), touching (...),
     overlap_ratio (...)): the force of j on i, the power F_diss,ij . v_i of its dissipative part, the
     elastic energy of the pair (counted once per row, so a double loop halves it), the contact indicator.
-    ``frames_*`` = (e_theta, e_phi) are needed only for the frame-difference ablation.
     """
     s, t_ij, t_ji, b = pair_geometry(pos_i, pos_j, params.radius, params.flat)
     d_ij, m_e = pair_constants(diam_i, diam_j, mass_i, mass_j)
     overlap = d_ij - s
     touching = pair_mask & (overlap > 0)
-
-    if params.ablation == "frame-difference" and not params.flat:
-        # The mistake of physics.md section 3: v_j's (v_theta, v_phi) components re-used in i's frame.
-        (e_theta_i, e_phi_i), (e_theta_j, e_phi_j) = frames_i, frames_j
-        v_j_in_i = (jnp.sum(vel_j * e_theta_j, -1)[..., None] * e_theta_i
-                    + jnp.sum(vel_j * e_phi_j, -1)[..., None] * e_phi_i)
-        relative = vel_i - v_j_in_i
-        s_dot = -jnp.sum(relative * t_ij, -1)
-        v_s = jnp.sum(relative * b, -1)
-    else:
-        s_dot = -jnp.sum(vel_i * t_ij, -1) - jnp.sum(vel_j * t_ji, -1)
-        v_s = jnp.sum((vel_i - vel_j) * b, -1)
-
+    s_dot = -jnp.sum(vel_i * t_ij, -1) - jnp.sum(vel_j * t_ji, -1)
+    v_s = jnp.sum((vel_i - vel_j) * b, -1)
     elastic, energy, normal, shear = _normal_and_shear(overlap, touching, s_dot, v_s, m_e, params)
     normal_dissipative = normal - elastic
     shear_force = shear[..., None] * b
@@ -108,7 +105,7 @@ def contact_pair_terms(pos_i, pos_j, vel_i, vel_j, diam_i, diam_j, mass_i, mass_
 
 
 def contact_pair_forces(pos_i, pos_j, vel_i, vel_j, diam_i, diam_j, mass_i, mass_j, pair_mask, params: Params,
-                        frames_i=None, frames_j=None, spin=None, constants=None):
+                        spin=None, constants=None):
     """The disk-disk law evaluated once per unordered pair (i, j), for both disks (the half-list pair loop).
 
     The same law as :func:`contact_pair_terms` (module docstring), with one geometry evaluation for the pair:
@@ -119,8 +116,8 @@ def contact_pair_forces(pos_i, pos_j, vel_i, vel_j, diam_i, diam_j, mass_i, mass
         pair_power = F_diss,i . v_i + F_diss,j . v_j = (F_n - K_n delta) ds/dt + F_s v_s   (<= 0)
 
     Returns (force_i (..., 3), force_j (..., 3), pair_power (...), elastic_energy (...) (once per pair),
-    touching (...), overlap_ratio (...)) [m g, m g^(3/2) d^(1/2), m g d].  The frame-difference ablation is
-    not symmetric between the two ends, so it is evaluated from each end with :func:`contact_pair_terms`.
+    touching (...), overlap_ratio (...)) [m g, m g^(3/2) d^(1/2), m g d].  The correct law only: the ablations
+    evaluated from each end are :func:`sphere_md.ablations.ablated_pair_end` (the pair loops call it).
 
     ``spin`` = (omega_i, omega_j, v_half_i, v_half_j, omega_half_i, omega_half_j, xi_old, dt) for disk spin and
     the Cundall-Strack spring (:mod:`sphere_md.rotation`): the spins at the force evaluation, the half-step
@@ -131,12 +128,6 @@ def contact_pair_forces(pos_i, pos_j, vel_i, vel_j, diam_i, diam_j, mass_i, mass
     ``constants`` = (d_ij, m_e) of each pair (:func:`pair_constants`), precomputed (then diam_* and mass_* are
     not used): the neighbor list keeps them between rebuilds (:class:`sphere_md.neighbors.PairTable`).
     """
-    if params.ablation == "frame-difference" and not params.flat and spin is None:
-        force_i, power_i, energy, touching, ratio = contact_pair_terms(
-            pos_i, pos_j, vel_i, vel_j, diam_i, diam_j, mass_i, mass_j, pair_mask, params, frames_i, frames_j)
-        force_j, power_j, *_ = contact_pair_terms(
-            pos_j, pos_i, vel_j, vel_i, diam_j, diam_i, mass_j, mass_i, pair_mask, params, frames_j, frames_i)
-        return force_i, force_j, power_i + power_j, energy, touching, ratio
     s, t_ij, t_ji, b = pair_geometry(pos_i, pos_j, params.radius, params.flat)
     d_ij, m_e = pair_constants(diam_i, diam_j, mass_i, mass_j) if constants is None else constants
     overlap = d_ij - s
@@ -193,21 +184,37 @@ def _normal_and_shear(overlap, touching, s_dot, v_s, m_e, params: Params):
 def all_pairs(pos, vel, active, diameter, mass, params: Params, frames=None):
     """The pair loop over all N^2 ordered pairs (i != j, both active); :func:`interactions` uses it by default.
 
-    Returns (force (N, 3), dissipated_power, elastic_energy, n_contacts, (max_overlap_ratio, its disk),
-    max_pair_power).
+    Returns (force (N, 3), dissipated power, elastic energy, n_contacts, (max_overlap_ratio, its disk),
+    max_pair_power, (ablation power, radial load (N,))): with an ablation evaluated from each end
+    (:func:`sphere_md.ablations.is_per_end`; ``frames`` = (e_theta, e_phi) of every disk) the force is the
+    ablation's, the dissipated power, energy, contacts and overlap the correct law's at the same state,
+    max_pair_power the ablated law's, and the last pair its extra power sum_i (F_i^ablation - F_i^correct) . v_i
+    and the chord family's radial load sum_j F_n,ij sin(a_ij) per disk (zeros for the correct law).
     """
     n = pos.shape[0]
     pair_mask = active[:, None] & active[None, :] & ~jnp.eye(n, dtype=bool)
-    fi = fj = None
-    if frames is not None:
+    if ablations.is_per_end(params):
+        d_ij, m_e = pair_constants(diameter[:, None], diameter[None, :], mass[:, None], mass[None, :])
         fi = (frames[0][:, None, :], frames[1][:, None, :])
         fj = (frames[0][None, :, :], frames[1][None, :, :])
+        force, power, energy, touching, ratio, extra_power, radial, law_power = ablations.ablated_pair_end(
+            pos[:, None, :], pos[None, :, :], vel[:, None, :], vel[None, :, :], d_ij, m_e, pair_mask, params, fi, fj,
+            _normal_and_shear)
+        return (jnp.sum(force, axis=1), -jnp.sum(power), 0.5 * jnp.sum(energy), jnp.sum(touching) // 2,
+                _deepest(jnp.triu(ratio, 1).reshape(-1), n), jnp.max(law_power + law_power.T, initial=0.0),
+                (jnp.sum(extra_power), jnp.sum(radial, axis=1)))
     force, power, energy, touching, ratio = contact_pair_terms(
         pos[:, None, :], pos[None, :, :], vel[:, None, :], vel[None, :, :],
-        diameter[:, None], diameter[None, :], mass[:, None], mass[None, :], pair_mask, params, fi, fj)
+        diameter[:, None], diameter[None, :], mass[:, None], mass[None, :], pair_mask, params)
     pair_power = power + power.T
     return (jnp.sum(force, axis=1), -jnp.sum(power), 0.5 * jnp.sum(energy),
-            jnp.sum(touching) // 2, _deepest(jnp.triu(ratio, 1).reshape(-1), n), jnp.max(pair_power, initial=0.0))
+            jnp.sum(touching) // 2, _deepest(jnp.triu(ratio, 1).reshape(-1), n), jnp.max(pair_power, initial=0.0),
+            no_ablation(pos))
+
+
+def no_ablation(pos):
+    """The (ablation power, radial load (N,)) of the correct law: zeros."""
+    return jnp.zeros((), pos.dtype), jnp.zeros(pos.shape[:1], pos.dtype)
 
 
 def _deepest(ratio, n, rows=None):
@@ -362,12 +369,13 @@ def interactions(pos, vel, active, diameter, mass, params: Params, t, neighbors=
     same outputs up to the round-off of the summation order.
 
     ``spin`` = (omega, v_half, omega_half, xi, dt) for ``Params(spin=True)`` (:mod:`sphere_md.rotation`; needs
-    ``neighbors``): adds the contacts' springs and torques and the walls' friction.
+    ``neighbors``): adds the contacts' springs and torques and the walls' friction.  (No ablation with spin:
+    :func:`sphere_md.validation.validate_params` refuses the pair.)
     """
     act = active.astype(pos.dtype)
     if spin is not None and neighbors is None:
         raise ValueError("the model with spin keeps its tangential springs per neighbor-list pair: pass neighbors")
-    frames = frame_of(pos) if (params.ablation == "frame-difference" and not params.flat) else None
+    frames = frame_of(pos) if ablations.is_per_end(params) else None
     if neighbors is None and params.pair_backward == "blocked" and frames is None:
         from sphere_md.pair_gradient import all_pairs_blocked_backward  # builds on this module
 
@@ -379,6 +387,7 @@ def interactions(pos, vel, active, diameter, mass, params: Params, t, neighbors=
 
         pair_loop = neighbor_pairs(pos, vel, active, diameter, mass, params, neighbors, frames, spin)
     f_pair, diss_pair, e_pair, n_contacts, (max_ratio, max_disk), max_pair_power = pair_loop[:6]
+    ablation_power, radial_load = pair_loop[6]
     table, f_wall = getattr(neighbors, "table", None), None
     if spin is None and table is not None and table.wall_disks is not None:
         # The run loop's wall list (sphere_md.neighbors): the wall law over the disks near a parallel only, their
@@ -393,7 +402,7 @@ def interactions(pos, vel, active, diameter, mass, params: Params, t, neighbors=
     if spin is not None:
         from sphere_md.rotation import wall_friction_terms
 
-        torque, spring, removed = pair_loop[6]
+        torque, spring, removed = pair_loop[7]
         e_phi = frame_of(pos)[1] if not params.flat else jnp.broadcast_to(jnp.array([1.0, 0.0, 0.0], pos.dtype),
                                                                            pos.shape)
         f_tan, wall_torque, diss_friction = wall_friction_terms(jnp.sum(vel * e_phi, -1), spin[0], diameter, mass,
@@ -415,5 +424,7 @@ def interactions(pos, vel, active, diameter, mass, params: Params, t, neighbors=
         max_overlap_disk=max_disk,
         min_wall_gap=wall_gap,
         max_pair_power=max_pair_power,
+        ablation_power=ablation_power,
+        radial_load=radial_load * act,
         **extra,
     )

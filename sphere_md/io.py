@@ -25,7 +25,9 @@ SERIES_ATTRS = {
     "potential_energy": ("m g d", "gravity + elastic contact + elastic wall energy"),
     "total_energy": ("m g d", "kinetic + potential"),
     "dissipated_energy": ("m g d", "work removed by all dissipative forces since t = 0"),
-    "injected_energy": ("m g d", "work done by the driven wall since t = 0"),
+    "injected_energy": ("m g d", "work done by the driven wall and energy put in by an ablation since t = 0"),
+    "ablation_energy": ("m g d", "the ablation's part of injected_energy: its extra force work and the KE of its "
+                        "velocity rewrites (sphere_md.ablations)"),
     "n_contacts": ("1", "number of disk-disk contacts"),
     "angular_momentum_z": ("m d sqrt(g d)", "L_z = sum m (x v)_z (on the strip: P_x)"),
     "kinetic_energy_rotation": ("m g d", "L_z^2 / (2 sum m rho^2): KE of the rigid rotation about z"),
@@ -94,6 +96,8 @@ def to_xarray(result, attrs: dict | None = None) -> xr.Dataset:
     for name in ("kinetic_energy", "potential_energy", "total_energy", "dissipated_energy", "n_contacts",
                  "angular_momentum_z", "kinetic_energy_rotation", "injected_energy"):
         data[name] = ("time", np.asarray(series[name]))
+    if result.params.ablation != "none" and "ablation_energy" in series:
+        data["ablation_energy"] = ("time", np.asarray(series["ablation_energy"]))
     if "max_pair_power" in series:
         data["max_pair_dissipative_power"] = ("time", np.asarray(series["max_pair_power"]))
     if "kinetic_energy_spin" in series:   # --spin: sum I omega^2 / 2 (total_energy includes it)

@@ -97,7 +97,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from sphere_md._pytree import dataclass, static_field
-from sphere_md.forces import _deepest, contact_pair_forces, near_walls, pair_constants
+from sphere_md.ablations import ablated_pair_end, reach_margin
+from sphere_md.forces import _deepest, _normal_and_shear, contact_pair_forces, near_walls, no_ablation, pair_constants
 from sphere_md.params import Params, theta_bounds
 from sphere_md.space import arctan2
 
@@ -178,7 +179,8 @@ def _near_pairs(pair_i, pair_j, pos, active, diameter, params: Params, skin):
     valid = pair_i < n
     i = jnp.where(valid, pair_i, n - 1)
     j = jnp.where(valid, pair_j, n - 1)
-    reach = 0.5 * (diameter[i] + diameter[j]) + skin
+    contact = 0.5 * (diameter[i] + diameter[j])
+    reach = contact + skin + reach_margin(params, contact)
     return (valid & active[i] & active[j]
             & (_squared_chord(pos[i], pos[j], params) < _chord_threshold(params, reach, pos.dtype)))
 
@@ -788,7 +790,8 @@ def allocate(pos, active, diameter, params: Params, skin: float = 0.3, capacity_
     diameter = np.asarray(diameter)
     d_max = float(np.max(np.where(np.asarray(active), diameter, 0.0), initial=0.0))
     d_max = d_max if d_max > 0 else float(np.max(diameter, initial=1.0))
-    cutoff = d_max + float(skin)
+    # an ablation whose overlap is not the geodesic one sees pairs up to reach_margin closer (sphere_md.ablations)
+    cutoff = d_max + float(skin) + float(np.max(np.asarray(reach_margin(params, d_max))))
     grid = grid_for(params, cutoff)
     stencil_size = len(_stencil(grid))
     if batched:
@@ -873,7 +876,7 @@ def neighbor_pairs(pos, vel, active, diameter, mass, params: Params, idx, frames
     [m g d], n_contacts, (max overlap ratio, its disk), max_pair_power).
 
     ``spin`` = (omega, v_half, omega_half, xi, dt) (per disk, and xi per slot of the list's half list) for
-    the model with spin (:mod:`sphere_md.rotation`): then a seventh output (torque (N,), xi after the step
+    the model with spin (:mod:`sphere_md.rotation`): then an eighth output (torque (N,), xi after the step
     (P,), spring energy removed by resets) follows, and the energy includes the springs'.
     """
     table = None
@@ -895,12 +898,10 @@ def neighbor_pairs(pos, vel, active, diameter, mass, params: Params, idx, frames
     if spin is not None:
         omega, v_half, omega_half, xi, dt = spin
         spin_pairs = (omega[i], omega[j], v_half[i], v_half[j], omega_half[i], omega_half[j], xi, dt)
-    if frames is None:
-        terms = contact_pair_forces(pos[i], pos[j], vel[i], vel[j], None, None, None, None, pair_mask, params,
-                                    spin=spin_pairs, constants=(table.contact_diameter, table.effective_mass))
-    else:   # the frame-difference ablation evaluates the law from each end, with the disks' own values
-        terms = contact_pair_forces(pos[i], pos[j], vel[i], vel[j], diameter[i], diameter[j], mass[i], mass[j],
-                                    pair_mask, params, fi, fj, spin_pairs)
+    if frames is not None:   # an ablation evaluated from each end (sphere_md.ablations), with the disks' own frames
+        return _ablated_pairs(pos, vel, params, table, i, j, pair_mask, fi, fj, n)
+    terms = contact_pair_forces(pos[i], pos[j], vel[i], vel[j], None, None, None, None, pair_mask, params,
+                                spin=spin_pairs, constants=(table.contact_diameter, table.effective_mass))
     # Materialise the pair terms once: otherwise XLA fuses the whole pair chain (gathers, geometry, law) into
     # each of the reductions below and recomputes it for every one that a caller keeps.
     terms = jax.lax.optimization_barrier(terms)
@@ -909,9 +910,24 @@ def neighbor_pairs(pos, vel, active, diameter, mass, params: Params, idx, frames
     # N = 16 000 (one zero-filled (N, 3) buffer and one pass over it fewer).
     force = jnp.zeros((n,) + force_i.shape[1:], force_i.dtype).at[i].add(force_i).at[j].add(force_j)
     out = (force, -jnp.sum(power), jnp.sum(energy), jnp.sum(touching), _deepest(ratio, n, i),
-           jnp.max(jnp.where(pair_mask, power, 0.0), initial=0.0))
+           jnp.max(jnp.where(pair_mask, power, 0.0), initial=0.0), no_ablation(pos))
     if spin is None:
         return out
     torque_pair, xi_new, removed = terms[6:]
     torque = jnp.zeros((n,), torque_pair.dtype).at[i].add(torque_pair, indices_are_sorted=True).at[j].add(torque_pair)
     return out + ((torque, xi_new, jnp.sum(removed)),)
+
+
+def _ablated_pairs(pos, vel, params: Params, table, i, j, pair_mask, frames_i, frames_j, n):
+    """:func:`neighbor_pairs` for an ablation evaluated from each end: the law once from i and once from j
+    (:func:`sphere_md.ablations.ablated_pair_end`); the outputs of :func:`sphere_md.forces.all_pairs`."""
+    constants = (table.contact_diameter, table.effective_mass)
+    end_i = ablated_pair_end(pos[i], pos[j], vel[i], vel[j], *constants, pair_mask, params, frames_i, frames_j,
+                             _normal_and_shear)
+    end_j = ablated_pair_end(pos[j], pos[i], vel[j], vel[i], *constants, pair_mask, params, frames_j, frames_i,
+                             _normal_and_shear)
+    force = jnp.zeros((n, 3), pos.dtype).at[i].add(end_i[0]).at[j].add(end_j[0])
+    radial = jnp.zeros((n,), pos.dtype).at[i].add(end_i[6]).at[j].add(end_j[6])
+    law_power = jnp.where(pair_mask, end_i[7] + end_j[7], 0.0)
+    return (force, -jnp.sum(end_i[1] + end_j[1]), jnp.sum(end_i[2]), jnp.sum(end_i[3]), _deepest(end_i[4], n, i),
+            jnp.max(law_power, initial=0.0), (jnp.sum(end_i[5] + end_j[5]), radial))

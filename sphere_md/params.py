@@ -17,7 +17,8 @@ import jax.numpy as jnp
 from sphere_md._pytree import dataclass, static_field
 
 CONTACT_LAWS = ("linear", "hertz")
-ABLATIONS = ("none", "no-connection", "frame-difference")
+ABLATIONS = ("none", "no-connection", "frame-difference", "radial-to-tangential", "norm-kept-projection",
+             "coordinate-normal", "coordinate-normal-transported")
 PAIR_BACKWARDS = ("autodiff", "blocked")
 
 
@@ -44,7 +45,7 @@ class Params:
       flat          the R -> infinity limit: a strip periodic along the band, same width 2 R latitude
       clamp_normal  clamp the normal force at zero (no dashpot pull), as most DEM codes do
       contact_law   "linear" (the paper's simplified Hertz, force K_n delta) or "hertz" (K_n delta^(3/2))
-      ablation      "none", or one of the two classic mistakes of physics.md section 3 (science only)
+      ablation      "none", or one of the mistakes of physics.md section 3 (science only; sphere_md.ablations)
       spin          disk spin and tangential contact history (sphere_md.rotation): off = the paper's model
       pair_backward how reverse mode differentiates the all-pairs loop: "autodiff" (JAX's own transpose; it
                     keeps every (N, N) intermediate of a step, and forward mode works) or "blocked"

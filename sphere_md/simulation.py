@@ -44,7 +44,7 @@ from sphere_md.params import Params
 from sphere_md.state import State
 
 SERIES = ("kinetic_energy", "potential_energy", "total_energy", "dissipated_energy", "n_contacts",
-          "angular_momentum_z", "kinetic_energy_rotation", "injected_energy")
+          "angular_momentum_z", "kinetic_energy_rotation", "injected_energy", "ablation_energy")
 
 # Per-disk series recorded with ``trajectory=True``: positions and velocities (time, particle).
 TRAJECTORY_SERIES = ("trajectory_theta", "trajectory_phi", "trajectory_v_theta", "trajectory_v_phi")
@@ -85,7 +85,8 @@ class SimCarry:
     integrator: Any
     step: jnp.ndarray
     dissipated: KahanSum
-    injected: KahanSum
+    injected: KahanSum        # drive work + ablation energy (contract.md: injected_energy)
+    ablation: KahanSum        # the ablation's part alone (ablation_energy; zero without an ablation)
     fault: jnp.ndarray
     fault_step: jnp.ndarray
     fault_disk: jnp.ndarray
@@ -128,7 +129,7 @@ def initial_carry(state: State, params: Params, integrator: str, t0=0.0, step0=0
     capacity, skin = _neighbor_fields(neighbors, dtype)
     return SimCarry(get_integrator(integrator).init(state, params, jnp.asarray(t0, dtype), **kwargs),
                     jnp.asarray(step0, jnp.int64 if jax.config.jax_enable_x64 else jnp.int32),
-                    KahanSum(zero, zero), KahanSum(zero, zero),
+                    KahanSum(zero, zero), KahanSum(zero, zero), KahanSum(zero, zero),
                     jnp.zeros((), jnp.int32), jnp.full((), -1, jnp.int32), jnp.full((), -1, jnp.int32),
                     capacity, skin, neighbors)
 
@@ -159,6 +160,7 @@ def observe(carry: SimCarry, params: Params, t, integrator: str, trajectory: boo
         "total_energy": ke + extra.get("kinetic_energy_spin", 0.0) + pe,
         "dissipated_energy": carry.dissipated.total,
         "injected_energy": carry.injected.total,
+        "ablation_energy": carry.ablation.total,
         "n_contacts": inter.n_contacts,
         "angular_momentum_z": l_z,
         "kinetic_energy_rotation": kinetic_energy_rotation(state, params),
@@ -252,7 +254,8 @@ def scan_records(carry: SimCarry, params: Params, dt, t_start, *, integrator: st
 
             icarry, info = integ.step(c.integrator, params, t, dt, neighbors=refresh)
             nbrs = info.neighbors
-        new = SimCarry(icarry, c.step + 1, c.dissipated.add(info.dissipated_work), c.injected.add(info.injected_work),
+        new = SimCarry(icarry, c.step + 1, c.dissipated.add(info.dissipated_work),
+                       c.injected.add(info.injected_work + info.ablation_work), c.ablation.add(info.ablation_work),
                        c.fault, c.fault_step, c.fault_disk, c.neighbor_capacity, c.neighbor_skin, nbrs)
         if guards:
             # Leaves the step passed through unchanged (diameters, masses, the active mask) cannot have turned
@@ -278,7 +281,8 @@ def scan_records(carry: SimCarry, params: Params, dt, t_start, *, integrator: st
             new = dataclasses.replace(
                 new, integrator=jax.tree_util.tree_map(keep, c.integrator, new.integrator),
                 step=keep(c.step, new.step), dissipated=jax.tree_util.tree_map(keep, c.dissipated, new.dissipated),
-                injected=jax.tree_util.tree_map(keep, c.injected, new.injected))
+                injected=jax.tree_util.tree_map(keep, c.injected, new.injected),
+                ablation=jax.tree_util.tree_map(keep, c.ablation, new.ablation))
         return new, None
 
     if remat:

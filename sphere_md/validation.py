@@ -86,6 +86,9 @@ def validate_params(params: Params) -> Params:
         raise InputError(f"contact_law must be one of {', '.join(CONTACT_LAWS)}, got {params.contact_law!r}")
     if params.ablation not in ABLATIONS:
         raise InputError(f"ablation must be one of {', '.join(ABLATIONS)}, got {params.ablation!r}")
+    if params.ablation != "none" and params.spin:
+        raise InputError(f"the ablation {params.ablation!r} is a mistake of the paper's model, which has no spin: "
+                         "drop --spin or use --ablation none")
     if params.pair_backward not in PAIR_BACKWARDS:
         raise InputError(f"pair_backward must be one of {', '.join(PAIR_BACKWARDS)}, got {params.pair_backward!r}")
     lat = math.radians(lat_deg)
@@ -106,6 +109,16 @@ def validate_params(params: Params) -> Params:
             raise InputError(f"drive_amplitude {float(params.drive_amplitude):g} must be below the gap to the pole "
                              f"({pole_gap:.3g} d)")
     return params
+
+
+def check_ablation_integrator(ablation: str, integrator: str) -> None:
+    """Refuse an ablation that ``integrator`` cannot carry (norm-kept-projection: Verlet only, its extra power
+    ~ dt has no continuous-time form for Gear)."""
+    from sphere_md.ablations import VERLET_ONLY
+
+    if ablation in VERLET_ONLY and not integrator.startswith("verlet"):
+        raise InputError(f"the {ablation} ablation is a velocity rewrite of Verlet's kicks with no continuous-time "
+                         f"form: use --integrator verlet, not {integrator!r}")
 
 
 def validate_run_options(steps, dt, record_every, n=None, speed=None):

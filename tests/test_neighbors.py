@@ -49,9 +49,11 @@ def embedded(state: State, params: Params):
 
 
 def assert_same_outputs(a, b, rtol=1e-12):
-    names = ("force", "dissipated power", "elastic energy", "n_contacts", "max overlap ratio", "max pair power")
+    names = ("force", "dissipated power", "elastic energy", "n_contacts", "max overlap ratio", "max pair power",
+             "ablation power and radial load")
     for name, x, y in zip(names, a, b, strict=True):
-        x, y = np.asarray(x), np.asarray(y)
+        x, y = (np.concatenate([np.ravel(np.asarray(v, np.float64)) for v in jax.tree_util.tree_leaves(z)])
+                for z in (x, y))
         scale = max(float(np.max(np.abs(x), initial=0.0)), 1e-300)
         assert np.max(np.abs(x - y), initial=0.0) <= rtol * scale, name
 
@@ -160,12 +162,15 @@ def test_inactive_disks_are_nobodys_neighbour(dense):
 
 def test_max_pair_power_is_exact_for_a_law_that_is_not_dissipative():
     """max_pair_power (a pair's power from both of its ends, one half-list slot) matches all pairs where it
-    is positive (a negative dashpot gamma_n, a law that pumps energy in), and the frame-difference ablation's
-    pair loop (frames passed to both rows) matches too."""
-    for params in (Params(radius=3.0, gamma_n=-5.0), Params(radius=3.0, ablation="frame-difference")):
+    is positive (a negative dashpot gamma_n, a law that pumps energy in), and every ablation's pair loop evaluated
+    from each end (frames passed to both rows; sphere_md.ablations) matches too, its extra power and radial load
+    included."""
+    from sphere_md.ablations import PER_END
+
+    for params in (Params(radius=3.0, gamma_n=-5.0),) + tuple(Params(radius=3.0, ablation=a) for a in PER_END):
         state = dense_state(params, seed=3)
         pos, vel = embedded(state, params)
-        frames = frame_of(pos) if params.ablation == "frame-difference" else None
+        frames = frame_of(pos) if params.ablation != "none" else None
         nbrs = neighbors.allocate(pos, state.active, state.diameter, params)
         args = (pos, vel, state.active, state.diameter, state.mass, params)
         expected = all_pairs(*args, frames)

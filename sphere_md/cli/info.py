@@ -44,7 +44,10 @@ def _progress(ds, kind: str, path: str | None) -> list[str]:
 
 def _run_summary(ds) -> list[str]:
     lines = []
-    for name in ("kinetic_energy", "potential_energy", "total_energy", "dissipated_energy", "angular_momentum_z"):
+    names = ("kinetic_energy", "potential_energy", "total_energy", "dissipated_energy", "angular_momentum_z")
+    if str(ds.attrs.get("ablation", "none")) != "none":
+        names += ("injected_energy", "ablation_energy")   # what the ablation put in (sphere_md.ablations)
+    for name in names:
         if name in ds and "time" in ds[name].dims and ds.sizes["time"]:
             series = ds[name]
             first = float(np.nanmean(series.isel(time=0).values))

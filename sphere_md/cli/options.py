@@ -6,7 +6,7 @@ import argparse
 import math
 
 from sphere_md.params import ABLATIONS, CONTACT_LAWS, Params
-from sphere_md.validation import InputError, check_range
+from sphere_md.validation import InputError, check_ablation_integrator, check_range
 
 # Geometry options default to None so that an explicit value can be told from the default (for --init).
 MODEL_DEFAULTS = dict(radius=10.0, n=100, latitude=45.0, k_n=2000.0, gamma_n=25.0, gamma_s=25.0, mu=0.45,
@@ -169,6 +169,7 @@ def params_from_args(args, radius: float, latitude_deg: float) -> Params:
                              "neighbor, not all")
     elif getattr(args, "k_t", 0.0) or getattr(args, "wall_friction", 0.0):
         raise InputError("--k-t and --wall-friction act only with --spin; add --spin or drop them")
+    check_ablation_integrator(args.ablation, args.integrator)
     return Params(radius=radius, latitude=math.radians(latitude_deg), k_n=args.k_n, gamma_n=args.gamma_n,
                   gamma_s=args.gamma_s, mu=args.mu, wall_restitution=args.wall_restitution, gravity=args.gravity,
                   drive_amplitude=args.drive_amplitude, drive_frequency=args.drive_frequency, flat=args.flat,

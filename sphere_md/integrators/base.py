@@ -14,7 +14,8 @@ positions (N, 3) of its force evaluation (:func:`resolve_neighbors`) and returns
 ``info.neighbors``; either way the list goes to :func:`sphere_md.forces.interactions` unchanged.
 ``positions`` is optional (default: through ``to_state`` and the embedding).
 
-``info`` is a :class:`StepInfo`: the work done by the dissipative forces and by the driven wall during the
+``info`` is a :class:`StepInfo`: the work done by the dissipative forces, by the driven wall and by an
+ablation (its extra force power and the KE of its velocity rewrites, :mod:`sphere_md.ablations`) during the
 step (integrated with the same quadrature the scheme uses for the forces, from the forces' own power, never
 inferred from the energy change) and the :class:`sphere_md.forces.Interactions` of the step's last force
 evaluation (used by the run-time guards), and the neighbor list the step's force evaluation used when it was
@@ -36,6 +37,7 @@ class StepInfo(NamedTuple):
     injected_work: jnp.ndarray
     interactions: Interactions
     neighbors: Any = None
+    ablation_work: Any = 0.0      # the energy an ablation put in during the step (sphere_md.ablations) [m g d]
 
 
 def resolve_neighbors(neighbors, positions):

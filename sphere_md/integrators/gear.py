@@ -42,7 +42,11 @@ variant gave the same figures within a few per cent on these tests (measured by 
 
 ``ablation="no-connection"`` drops the Christoffel terms (theta'' = F_theta/(m R), phi'' = F_phi/(m R sin theta))
 while the kinetic energy is still m (R^2 theta'^2 + R^2 sin^2(theta) phi'^2) / 2: the classic mistake of
-physics.md section 3.  ``frame-difference`` lives in the forces (:func:`sphere_md.forces.contact_pair_terms`).
+physics.md section 3; its spurious power m R^2 sin(theta) cos(theta) theta' phi'^2 = (m / R) u w^2 cot(theta)
+per disk is its injected power.  ``radial-to-tangential`` adds the thrust |sum_j F_n,ij sin(a_ij)| v_i / |v_i|
+(:mod:`sphere_md.ablations`), whose power |.| |v_i| is injected too; ``norm-kept-projection`` has no
+continuous-time form and is refused.  The pair-law ablations live in the forces (:mod:`sphere_md.ablations`);
+every ablation's power is integrated with the dissipation's trapezoid.
 
 Precision: the carry holds theta and phi (wrapped to [0, 2 pi)) themselves.  A step moves them by ~ 1e-4 rad,
 so in float32 plain addition would round every increment by up to ulp(phi) / 2 ~ 2.4e-7 rad, the same way
@@ -62,10 +66,11 @@ import jax
 import jax.numpy as jnp
 
 from sphere_md._pytree import dataclass
+from sphere_md.ablations import VERLET_ONLY
 from sphere_md.forces import interactions
 from sphere_md.integrators.base import Integrator, StepInfo, register, resolve_neighbors
 from sphere_md.params import Params, contact_time
-from sphere_md.space import spherical_frame
+from sphere_md.space import safe_norm, spherical_frame
 from sphere_md.state import State
 
 VALUES = 5
@@ -91,6 +96,7 @@ class GearCarry:
     active: jnp.ndarray
     diameter: jnp.ndarray
     mass: jnp.ndarray
+    ablation_power: jnp.ndarray       # an ablation's injected power at the last force call (0 without one)
 
 
 def chart_to_embedded(q, q_dot, params: Params):
@@ -121,7 +127,12 @@ def coordinate_acceleration(q, q_dot, active, diameter, mass, params: Params, t,
     Sphere: theta'' = sin cos phi'^2 + F_theta / (m R), phi'' = -2 cot(theta) theta' phi' + F_phi / (m R sin theta)
     (Christoffel terms dropped for the no-connection ablation).  Strip: (x'', y'') = (F_x, F_y) / m.
     ``neighbors``: a neighbor list for the pair loop (None = all pairs), passed on to the forces.
+    With an ablation, the returned interactions' ``force`` and ``ablation_power`` include the integrator's part
+    (the radial-to-tangential thrust, the no-connection power; module docstring).
     """
+    if params.ablation in VERLET_ONLY and not params.flat:
+        raise ValueError(f"the {params.ablation} ablation is a velocity rewrite of Verlet's kicks with no "
+                         "continuous-time form: Gear cannot carry it (use the verlet integrator)")
     pos, vel, frame = chart_to_embedded(q, q_dot, params)
     inter = interactions(pos, vel, active, diameter, mass, params, t, **_neighbor_kwargs(neighbors))
     if params.flat:
@@ -130,6 +141,15 @@ def coordinate_acceleration(q, q_dot, active, diameter, mass, params: Params, t,
     theta = q[..., 0]
     sin_t, cos_t = jnp.sin(theta), jnp.cos(theta)
     theta_dot, phi_dot = q_dot[..., 0], q_dot[..., 1]
+    if params.ablation == "radial-to-tangential":
+        speed = safe_norm(vel)
+        thrust = jnp.abs(inter.radial_load) * jnp.where(speed > 0, 1.0, 0.0)
+        direction = vel * jnp.where(speed > 0, 1.0 / jnp.where(speed > 0, speed, 1.0), 0.0)[..., None]
+        inter = inter._replace(force=inter.force + thrust[..., None] * direction,
+                               ablation_power=inter.ablation_power + jnp.sum(jnp.where(active, thrust * speed, 0.0)))
+    elif params.ablation == "no-connection":
+        spurious = mass * params.radius**2 * sin_t * cos_t * theta_dot * phi_dot**2
+        inter = inter._replace(ablation_power=inter.ablation_power + jnp.sum(jnp.where(active, spurious, 0.0)))
     m_r = mass * params.radius
     theta_dd = jnp.sum(inter.force * e_theta, -1) / m_r
     phi_dd = jnp.sum(inter.force * e_phi, -1) / (m_r * sin_t)
@@ -171,7 +191,7 @@ def _initial_carry(state: State, params: Params, t, neighbors=None) -> GearCarry
     q3 = (ahead_behind[0] - ahead_behind[1]) / (2 * h)
     derivatives = jnp.stack([q0, q1, q2, q3, jnp.zeros_like(q0)], axis=-2)
     return GearCarry(derivatives, jnp.zeros_like(q0), inter.dissipated_power, inter.injected_power, state.active,
-                     state.diameter, state.mass)
+                     state.diameter, state.mass, inter.ablation_power)
 
 
 def init(state: State, params: Params, t=0.0, neighbors=None) -> GearCarry:
@@ -224,9 +244,10 @@ def step(carry: GearCarry, params: Params, t, dt, neighbors=None, coefficients=C
     low = y - (total - q0)
     derivatives = jnp.concatenate([_wrap(total, params)[:, None], higher], axis=1)
     info = StepInfo(0.5 * dt * (carry.dissipated_power + inter.dissipated_power),
-                    0.5 * dt * (carry.injected_power + inter.injected_power), inter, neighbors)
+                    0.5 * dt * (carry.injected_power + inter.injected_power), inter, neighbors,
+                    0.5 * dt * (carry.ablation_power + inter.ablation_power))
     new = GearCarry(derivatives, low, inter.dissipated_power, inter.injected_power, carry.active, carry.diameter,
-                    carry.mass)
+                    carry.mass, inter.ablation_power)
     return new, info
 
 

@@ -19,7 +19,11 @@ dashpot velocity; experiments/lammps_crosscheck.py uses it to reproduce LAMMPS s
 
 ``ablation="no-connection"`` replaces the geodesic drift by the coordinate drift theta += theta' dt,
 phi += phi' dt that keeps the coordinate velocities (theta', phi') (and the coordinate acceleration):
-the classic mistake of dropping the Christoffel terms (physics.md section 3).
+the classic mistake of dropping the Christoffel terms (physics.md section 3); the KE change of the drift is its
+injected energy.  The chord family (``radial-to-tangential``, ``norm-kept-projection``) rewrites the velocity
+after each half kick with the radial load of the force evaluation that kick used
+(:func:`sphere_md.ablations.chord_kick`; the KE it adds is injected energy), and v_pred gets the same rewrite
+with the old load.  An ablation's extra force power is integrated with the dissipation's trapezoid.
 """
 
 from __future__ import annotations
@@ -31,6 +35,7 @@ import jax.numpy as jnp
 
 from sphere_md import rotation
 from sphere_md._pytree import dataclass
+from sphere_md.ablations import CHORD, chord_kick
 from sphere_md.forces import interactions
 from sphere_md.integrators.base import Integrator, StepInfo, register, resolve_neighbors
 from sphere_md.params import Params
@@ -48,6 +53,8 @@ class VerletCarry:
     active: jnp.ndarray
     diameter: jnp.ndarray
     mass: jnp.ndarray
+    ablation_power: jnp.ndarray       # an ablation's extra force power at the last evaluation (0 without one)
+    radial_load: jnp.ndarray          # (N,) the chord family's radial load there (sphere_md.ablations), else 0
     spin: Any = None          # rotation.SpinCarry with Params(spin=True), else None
 
 
@@ -130,15 +137,17 @@ def init(state: State, params: Params, t=0.0, neighbors=None) -> VerletCarry:
     ``neighbors``: a neighbor list valid at ``state`` (None = all pairs), passed to the forces.
     """
     pos, vel = to_embedded(state.theta, state.phi, state.v_theta, state.v_phi, params.radius, params.flat)
-    carry = VerletCarry(pos, vel, jnp.zeros_like(vel), jnp.zeros((), pos.dtype), jnp.zeros((), pos.dtype),
-                        state.active, state.diameter, state.mass)
+    zero = jnp.zeros((), pos.dtype)
+    carry = VerletCarry(pos, vel, jnp.zeros_like(vel), zero, zero, state.active, state.diameter, state.mass, zero,
+                        jnp.zeros_like(state.theta))
     spin = None
     if params.spin:
         spin, inter = _init_spin(state, params, pos, vel, carry, t, neighbors)
     else:
         inter = _evaluate(pos, vel, carry, params, t, neighbors)
     return VerletCarry(pos, vel, inter.force / state.mass[..., None], inter.dissipated_power,
-                       inter.injected_power, state.active, state.diameter, state.mass, spin)
+                       inter.injected_power, state.active, state.diameter, state.mass, inter.ablation_power,
+                       inter.radial_load, spin)
 
 
 def _drift(carry: VerletCarry, v_half, params: Params, dt, omega_half=None):
@@ -166,20 +175,38 @@ def step(carry: VerletCarry, params: Params, t, dt, neighbors=None, second_order
     """
     if params.spin:
         return _step_spin(carry, params, t, dt, neighbors, second_order_velocity)
+    chord = params.ablation in CHORD and not params.flat
+    gained = jnp.zeros((), carry.pos.dtype)          # KE an ablation's velocity rewrites add in this step
     v_half = carry.vel + 0.5 * dt * carry.accel
+    if chord:
+        v_half, kick = chord_kick(v_half, carry.radial_load, carry.mass, carry.active, 0.5 * dt, params.ablation)
+        gained = gained + kick
+    v_before_drift = v_half
     pos, v_half, accel_old = _drift(carry, v_half, params, dt)
-    v_pred = v_half + 0.5 * dt * accel_old if second_order_velocity else v_half
+    if params.ablation == "no-connection" and not params.flat:
+        # the coordinate drift keeps (theta', phi'), not |v|: its KE change is the ablation's
+        gained = gained + 0.5 * jnp.sum(jnp.where(carry.active, carry.mass * (
+            jnp.sum(v_half * v_half, -1) - jnp.sum(v_before_drift * v_before_drift, -1)), 0.0))
+    v_pred = v_half
+    if chord and second_order_velocity:
+        v_pred = chord_kick(v_pred, carry.radial_load, carry.mass, carry.active, 0.5 * dt, params.ablation)[0]
+    v_pred = v_pred + 0.5 * dt * accel_old if second_order_velocity else v_pred
     # The drift's outputs materialised before the pair loop gathers them (else the drift is fused into the gathers
     # and recomputed per pair slot); see geodesic_drift.
     pos, v_pred, v_half = jax.lax.optimization_barrier((pos, v_pred, v_half))
     neighbors = resolve_neighbors(neighbors, lambda: pos)
     inter = _evaluate(pos, v_pred, carry, params, t + dt, neighbors)
     accel = inter.force / carry.mass[..., None]
-    vel = v_half + 0.5 * dt * accel
+    vel = v_half
+    if chord:   # rewrite, then kick: the mirror image of the first half (a symmetric, second-order splitting)
+        vel, kick = chord_kick(vel, inter.radial_load, carry.mass, carry.active, 0.5 * dt, params.ablation)
+        gained = gained + kick
+    vel = vel + 0.5 * dt * accel
     info = StepInfo(0.5 * dt * (carry.dissipated_power + inter.dissipated_power),
-                    0.5 * dt * (carry.injected_power + inter.injected_power), inter, neighbors)
+                    0.5 * dt * (carry.injected_power + inter.injected_power), inter, neighbors,
+                    gained + 0.5 * dt * (carry.ablation_power + inter.ablation_power))
     new = VerletCarry(pos, vel, accel, inter.dissipated_power, inter.injected_power,
-                      carry.active, carry.diameter, carry.mass)
+                      carry.active, carry.diameter, carry.mass, inter.ablation_power, inter.radial_load)
     return new, info
 
 
@@ -207,7 +234,7 @@ def _step_spin(carry: VerletCarry, params: Params, t, dt, neighbors, second_orde
                     0.5 * dt * (carry.injected_power + inter.injected_power), inter, neighbors)
     new_spin = rotation.SpinCarry(omega, alpha, rotation.ContactHistory(history.pair_i, history.pair_j, inter.spring))
     new = VerletCarry(pos, vel, accel, inter.dissipated_power, inter.injected_power,
-                      carry.active, carry.diameter, carry.mass, new_spin)
+                      carry.active, carry.diameter, carry.mass, carry.ablation_power, carry.radial_load, new_spin)
     return new, info
 
 
