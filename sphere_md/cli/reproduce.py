@@ -18,8 +18,11 @@ def add_parser(sub):
                                    "--report DIR re-judges a folder from its files without simulating.")
     p.add_argument("--out", help="output folder (created if missing; continued if it holds this grid's studies)")
     p.add_argument("--quick", action="store_true", help="the quick grid (minutes: what `make reproduce` runs)")
-    p.add_argument("--grid", choices=("quick", "standard", "tiny"), default=None,
-                   help="choose the grid by name (tiny: seconds, for tests); overrides --quick")
+    p.add_argument("--grid", choices=("quick", "standard", "tiny", "mechanism", "tiny-mechanism"), default=None,
+                   help="choose the grid by name (tiny: seconds, for tests; mechanism: every ablation of "
+                        "sphere_md.ablations claim by claim beside the correct model, with its checks, the dt / 2 "
+                        "and Gear reruns and the closing verdict, many hours on 2 cores, resumable; "
+                        "tiny-mechanism: its test-size form); overrides --quick")
     p.add_argument("--report", metavar="DIR", default=None,
                    help="only re-render DIR/REPORT.md and DIR/metrics.json from the tables and checks in DIR")
     p.add_argument("--no-progress", dest="progress", action="store_false", help="no progress messages")

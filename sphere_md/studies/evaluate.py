@@ -19,6 +19,8 @@ from sphere_md.studies import judge, plan, statistics
 from sphere_md.studies.specs import reading_slug
 
 CHECK_FILES = ("check_fall.nc", "check_head_on.nc", "check_flat.nc", "fig4_collision.nc")
+#: The mechanism grid's per-model experiments (sphere_md.studies.ablation_checks): <kind>__<model>.nc
+MODEL_CHECK_KINDS = ("check_fall", "check_head_on", "fig4_collision", "audit", "switch_on")
 
 
 def load_folder(out_dir: str) -> tuple[dict, dict]:
@@ -31,6 +33,9 @@ def load_folder(out_dir: str) -> tuple[dict, dict]:
         tables[table.attrs["study"]] = table
     checks = {name: open_sphere_md(os.path.join(out_dir, name)) for name in CHECK_FILES
               if os.path.exists(os.path.join(out_dir, name))}
+    for kind in MODEL_CHECK_KINDS:
+        for path in sorted(glob.glob(os.path.join(out_dir, f"{kind}__*.nc"))):
+            checks[os.path.basename(path)] = open_sphere_md(path)
     return tables, checks
 
 
@@ -49,12 +54,12 @@ def _not_run(studies) -> dict:
     return {"verdict": "not run", "reason": "missing table(s): " + ", ".join(studies)}
 
 
-def _row(row: plan.Row, column: str, metrics: dict, floors: dict) -> dict:
+def _row(row: plan.Row, column: str, metrics: dict, floors: dict, partial: bool = False) -> dict:
     names = [_column_study(s, column) for s in row.studies]
     if row.key == "grows_sphere_vs_strip":
         names = [_column_study("gravity_off_sphere", column), "gravity_off_strip"]
-    if column != "none" and row.kind in ("mean", "plateau"):
-        # the ablations run the fixed-latitude radius sweep and the number sweep only
+    if (column != "none" or partial) and row.kind in ("mean", "plateau"):
+        # the ablations (and every model of a grid that runs only some protocols) pool the sweeps they ran
         names = [n for n in names if n in metrics] or names
     missing = [n for n in names if n not in metrics]
     if missing:
@@ -173,6 +178,42 @@ def evaluate_checks(checks: dict) -> dict:
     return out
 
 
+def _model_checks(checks: dict, column: str) -> dict:
+    """The paper's checks and the Fig. 4 collision of one model (the <kind>__<model>.nc files), as
+    :func:`evaluate_checks` judges them, plus its audit and switch-on."""
+    renamed = {f"{kind}.nc": checks[f"{kind}__{column}.nc"] for kind in ("check_fall", "check_head_on", "fig4_collision")
+               if f"{kind}__{column}.nc" in checks}
+    out = evaluate_checks(renamed)
+    if f"audit__{column}.nc" in checks:
+        ds = checks[f"audit__{column}.nc"]
+        relative = ds.residual.values / ds.scale.values
+        out["audit"] = dict(dt=[float(x) for x in ds.dt.values], residual=[float(x) for x in ds.residual.values],
+                            relative=[float(x) for x in relative], ratio=float(ds.attrs["residual_ratio"]),
+                            ablation_energy=[float(x) for x in ds.ablation_energy_final.values],
+                            closes=bool(relative[0] <= 1e-3), converges=bool(ds.attrs["residual_ratio"] > 2.8))
+    if f"switch_on__{column}.nc" in checks:
+        from sphere_md.studies.mechanism_verdict import switch_on_row
+
+        out["switch_on"] = switch_on_row(checks[f"switch_on__{column}.nc"].rise_per_disk.values)
+    return out
+
+
+def evaluate_mechanism(metrics: dict, rows: dict, checks: dict, columns: list) -> dict:
+    """The mechanism grid's section: per model the dt / 2 and Gear comparisons, its checks, and the closing
+    paragraph's facts (:mod:`sphere_md.studies.mechanism_verdict`)."""
+    from sphere_md.studies import mechanism_verdict as mv
+
+    per_model, closing_input = {}, {}
+    for column in columns:
+        variants = mv.variant_rows(metrics, column)
+        model_checks = _model_checks(checks, column)
+        passes = mv.passes_checks(dict(model_checks, verlet_vs_gear=variants["verlet_vs_gear"]["verdict"]))
+        per_model[column] = dict(variants=variants, checks=model_checks, passes=passes)
+        closing_input[column] = dict(rows=rows[column], checks=passes)
+    facts = mv.closing(closing_input)
+    return dict(models=per_model, closing=facts, closing_text=mv.closing_text(facts))
+
+
 def _holm(rows: dict) -> None:
     keys = [k for k, r in rows.items() if isinstance(r, dict) and r.get("p_value") is not None]
     adjusted = statistics.holm([rows[k]["p_value"] for k in keys])
@@ -189,7 +230,8 @@ def evaluate(tables: dict, checks: dict) -> dict:
     columns = ["none"] + list(grid.get("ablations", []))
     rows = {}
     for column in columns:
-        rows[column] = {row.key: _row(row, column, metrics, floors) for row in plan.ROWS}
+        partial = tuple(grid.get("main_protocols", plan.RADIUS_PROTOCOLS)) != tuple(plan.RADIUS_PROTOCOLS)
+        rows[column] = {row.key: _row(row, column, metrics, floors, partial) for row in plan.ROWS}
         _holm(rows[column])
     readings = {}
     rows_by_key = {row.key: row for row in plan.ROWS}
@@ -208,7 +250,9 @@ def evaluate(tables: dict, checks: dict) -> dict:
             peak_vs_n_per_disk=judge.trend_row(metrics[n_name], rows_by_key["peak_vs_n_per_disk"]),
             radius_summary=_summary(metrics[r_name]), number_summary=_summary(metrics[n_name]))
     decided = sum(1 for c in rows.values() for r in c.values() if r.get("verdict") in ("supported", "contradicted"))
+    mechanism = evaluate_mechanism(metrics, rows, checks, columns) if grid.get("variant_replicas") else None
     return {
+        "mechanism": mechanism,
         "grid": grid,
         "studies": {name: dict(summary=_summary(m), column=str(tables[name].attrs.get("column", "none")),
                                wall_time_s=float(tables[name].attrs.get("wall_time_s", math.nan)),

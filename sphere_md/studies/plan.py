@@ -54,6 +54,11 @@ CHECK_FALL_OFFSET = 1e-3       # check 1: resting angle within this many d of th
 CHECK_HEAD_ON_TOLERANCE = 0.03  # check 2: each meeting's KE ratio within 3 % of e^2 (dt = 2e-4, unclamped law)
 CHECK_FLAT_RATIO = 1e-3        # check 3: zero-momentum strip, KE(end) / max KE below this
 COLLISION_TOLERANCE = 5e-3     # Fig. 4: (KE_after - KE_cm) / KE_rel within this of e^2 at the smallest dt
+# The mechanism grid (the issue "Find the mistake behind the paper"): two runs "give the same results" when the
+# 95 % CI of their late-KE ratio lies inside [1 / EQUIVALENCE_RATIO, EQUIVALENCE_RATIO] (and differ when it lies
+# wholly outside); the same rule says whether a plateau changes at dt / 2.
+EQUIVALENCE_RATIO = 1.25
+SWITCH_ON_MARGIN = 1e-3        # switch-on: rise of KE - KE_rot per disk above this [m g d] counts as growth
 
 
 @dataclasses.dataclass(frozen=True)
@@ -81,6 +86,12 @@ class Grid:
     reading_replicas: int
     reading_duration: float
     check_duration: float
+    # The radius protocols of the correct model's sweeps and of the ablations' (RADIUS_PROTOCOLS' keys).
+    main_protocols: tuple = ("latitude", "band_width", "area_fraction")
+    ablation_protocols: tuple = ("latitude",)
+    # Replicas of the dt / 2 and Gear reruns of each model's smallest and largest members (0: none; the
+    # mechanism grid's plateau-vs-dt row and the paper's fourth check).
+    variant_replicas: int = 0
 
     @property
     def steps(self) -> int:
@@ -130,10 +141,31 @@ TINY = Grid(name="tiny", duration=1.0, dt=2e-3, record_every=25, replicas=2, rad
             ablations=("no-connection",), ablation_replicas=2, gravity_off_radii=(5.0,), gravity_off_duration=0.5,
             readings=("ours",), reading_radii=(5.0, 8.0), reading_ns=(6, 12), reading_replicas=2,
             reading_duration=0.5, check_duration=1.0)
-GRIDS = {"quick": QUICK, "standard": STANDARD, "tiny": TINY}
+# Mechanism: every ablation of sphere_md.ablations beside the correct model, claim by claim, on the paper's two
+# radius protocols and its N sweep (the issue "Find the mistake behind the paper").  6 replicas (the same seeds
+# for every model), T = 200 as in the standard grid (4.5 settling times of its slowest correct member; the
+# report gives each ablation's own t_s), dt / 2 and Gear reruns of 2 replicas of the smallest and largest members.
+MECHANISM = Grid(name="mechanism", duration=200.0, dt=2e-3, record_every=125, replicas=6,
+                 radii=(5.0, 10.0, 20.0, 40.0), n_fixed=100, radius_fixed=10.0, ns=(50, 100, 200, 400),
+                 area_fraction=0.1, band_width=2 * 5.0 * math.pi / 4,
+                 ablations=("radial-to-tangential", "norm-kept-projection", "coordinate-normal",
+                            "coordinate-normal-transported", "frame-difference", "no-connection"),
+                 ablation_replicas=6, gravity_off_radii=(5.0, 10.0, 20.0), gravity_off_duration=40.0, readings=(),
+                 reading_radii=(), reading_ns=(), reading_replicas=0, reading_duration=0.0, check_duration=40.0,
+                 main_protocols=("latitude", "band_width"), ablation_protocols=("latitude", "band_width"),
+                 variant_replicas=2)
+TINY_MECHANISM = Grid(name="tiny-mechanism", duration=1.0, dt=2e-3, record_every=25, replicas=2, radii=(5.0, 8.0),
+                      n_fixed=12, radius_fixed=6.0, ns=(6, 12), area_fraction=0.02, band_width=2 * 5.0 * math.pi / 4,
+                      ablations=("radial-to-tangential", "norm-kept-projection"), ablation_replicas=2,
+                      gravity_off_radii=(5.0,), gravity_off_duration=0.5, readings=(), reading_radii=(),
+                      reading_ns=(), reading_replicas=0, reading_duration=0.0, check_duration=1.0,
+                      main_protocols=("latitude",), ablation_protocols=("latitude",), variant_replicas=2)
+GRIDS = {"quick": QUICK, "standard": STANDARD, "tiny": TINY, "mechanism": MECHANISM,
+         "tiny-mechanism": TINY_MECHANISM}
 # The studies whose noise floor is measured (dt / 2 float64 reruns), where a grid does not rerun every main and
 # ablation sweep: the quick grid reruns the two sweeps of the paper's own protocols.
-RERUN_STUDIES = {"quick": ("radius_latitude", "number")}
+# The mechanism grids measure dt with their own dt / 2 variants (float32, the same members), not with these.
+RERUN_STUDIES = {"quick": ("radius_latitude", "number"), "mechanism": (), "tiny-mechanism": ()}
 
 
 @dataclasses.dataclass(frozen=True)

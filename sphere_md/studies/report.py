@@ -150,6 +150,57 @@ def _checks(m: dict) -> list:
     return lines
 
 
+def _variant_text(v: dict) -> str:
+    if v["verdict"] == "not run":
+        return "not run"
+    parts = []
+    for base, r in v["per_base"].items():
+        if "reason" in r:
+            parts.append(f"{base}: {r['reason']}")
+            continue
+        for quantity in ("ke_late", "ke_peak"):
+            for p in r.get(quantity, []):
+                parts.append(f"{base} {quantity} {p['value']:g}: {_g(p.get('ratio'))} [{_g(p.get('ratio_low'))}, "
+                             f"{_g(p.get('ratio_high'))}]")
+    return f"**{v['verdict']}**" + (f" ({'; '.join(parts)})" if parts else "")
+
+
+def _mechanism(m: dict) -> list:
+    mech = m.get("mechanism")
+    if not mech:
+        return []
+    lines = ["## The paper's mechanism: each ablation against the checks its authors ran", "",
+             "Per model: the paper's check 1 (disks that never meet rest on the bottom parallel) and check 2 (the "
+             "equal-speed head-on pair's KE falls to zero: each meeting's KE ratio against e^2 and below 1), the "
+             "Fig. 4 unequal-speed collision ((KE_after - KE_cm) / KE_rel against e^2), the energy audit KE + PE + W "
+             "- E_inj (max change / (max KE + W + |E_inj|) at the two dt, and how much it falls), the switch-on "
+             "(the ablation turned on in the correct model's settled states: the rise of KE - KE_rot per disk), "
+             f"the plateau at dt / 2 and the paper's check 4 (Verlet against Gear): “same” when the 95 % CI of the "
+             f"ratio lies in [1/{plan.EQUIVALENCE_RATIO:g}, {plan.EQUIVALENCE_RATIO:g}], “different” when wholly "
+             "outside.", "",
+             "| model | check 1: final KE | check 2: KE ratio per meeting (e^2) | Fig. 4: ratio (e^2) | audit "
+             "(relative; fall) | switch-on: rise per disk [CI] | plateau at dt / 2 | check 4: Verlet vs Gear | "
+             "passes checks 1-4 |", "|" + "---|" * 9]
+    for column, data in mech["models"].items():
+        c = data["checks"]
+        fall = f"{_g(c['fall']['final_kinetic_energy'])}" if "fall" in c else "not run"
+        head = (f"{', '.join(_g(x, 4) for x in c['head_on']['ratios'])} ({_g(c['head_on']['e_squared'], 4)})"
+                if "head_on" in c else "not run")
+        fig4 = (f"{_g(c['collision']['relative_ratio'][-1], 5)} ({_g(c['collision']['e_squared'], 5)})"
+                if "collision" in c else "not run")
+        audit = (f"{', '.join(_g(x, 2) for x in c['audit']['relative'])}; {c['audit']['ratio']:.2f}x"
+                 if "audit" in c else "not run")
+        switch = (f"{_ci(c['switch_on'])} **{c['switch_on']['verdict']}**" if "switch_on" in c
+                  else ("–" if column == "none" else "not run"))
+        passes = ", ".join(f"{k[-1]}: {'–' if v is None else ('yes' if v else '**no**')}"
+                           for k, v in data["passes"].items())
+        lines.append(f"| {'correct model' if column == 'none' else column} | {fall} | {head} | {fig4} | {audit} | "
+                     f"{switch} | {_variant_text(data['variants']['plateau_vs_dt'])} | "
+                     f"{_variant_text(data['variants']['verlet_vs_gear'])} | {passes} |")
+    lines += ["", "**Which mistake reproduces the paper.** " + mech["closing_text"], ""]
+    return lines
+
+
 _READING_ROWS = (("growth", "E_mech grows"), ("plateau", "nonzero plateau"), ("peak_vs_radius", "peak vs R"),
                  ("peak_vs_n_total", "peak vs N (total)"), ("peak_vs_n_per_disk", "peak vs N (per disk)"))
 
@@ -213,8 +264,10 @@ def render(m: dict) -> str:
         f"gravity off); radii {g.get('radii')} at N = {g.get('n_fixed')}; N {g.get('ns')} at R = "
         f"{g.get('radius_fixed')}; fixed band width {_g(g.get('band_width'))} d; fixed area fraction "
         f"{g.get('area_fraction')}. Zero net L_z at t = 0, initial speed 1. Noise floors from the energy audit of "
-        f"every member; {plan.RERUN_REPLICAS} replicas of each sweep's slowest member rerun at dt / 2 in float64 "
-        "check the float32 ensemble.",
+        + (f"every member; {plan.RERUN_REPLICAS} replicas of each sweep's slowest member rerun at dt / 2 in float64 "
+           "check the float32 ensemble." if not g.get("variant_replicas") else
+           f"every member; radius protocols {', '.join(g.get('main_protocols', []))}; {g.get('variant_replicas')} "
+           "replicas of each model's smallest and largest members rerun at dt / 2 and with Gear (the same seeds)."),
         "",
         "The paper's figures are not in its source (empty includegraphics), so no curve can be compared point by "
         "point: each claim is tested as worded. Verdicts: **supported** (the 95 % interval lies on the paper's "
@@ -259,6 +312,7 @@ def render(m: dict) -> str:
          + "; ".join(short) + ".") if short else
         f"Every sweep ran at least {plan.TAIL_START:g} settling times of its slowest member.",
         "",
+        *_mechanism(m),
         "## The discriminating experiment: gravity off, the sphere against the strip of the same area",
         "",
         "Disks at random without overlap, speed 1, zero L_z (sphere) or P_x (strip); the strip has the band's "

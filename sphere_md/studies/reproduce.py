@@ -53,6 +53,43 @@ def _checks(grid, out_dir, progress) -> None:
         write_netcdf(ds, path)
 
 
+def _model_checks(grid, out_dir, progress) -> None:
+    """The mechanism grid's per-model checks, collision, audit and switch-on (:mod:`sphere_md.studies.ablation_checks`)."""
+    from sphere_md.studies import ablation_checks
+
+    raw = os.path.join(out_dir, "raw", f"{plan.radius_study_name('latitude')}__0.nc")
+    for column in ("none", *grid.ablations):
+        ablation_checks.column_checks(column, out_dir, tiny=grid.name.startswith("tiny"), raw_sweep_path=raw,
+                                      progress=lambda m: _log(progress, m))
+
+
+def mechanism_figure(out_dir, tables, grid) -> None:
+    """KE(t) of every model at the smallest and largest R (fixed latitude) and N: mechanism_ke.png."""
+    from sphere_md import plots
+
+    columns = []
+    for title, name_of, values in (("R", lambda c: plan.radius_study_name("latitude", c), grid.radii),
+                                   ("N", plan.number_study_name, grid.ns)):
+        for value in (min(values), max(values)):
+            curves = {}
+            for column in ("none", *grid.ablations):
+                table = tables.get(name_of(column))
+                if table is None:
+                    continue
+                sel = table.value.values == value
+                if sel.any():
+                    curves["correct" if column == "none" else column] = {
+                        "kinetic_energy": table.kinetic_energy.values[sel].astype(np.float64)}
+            if curves:
+                any_table = tables[name_of("none")] if name_of("none") in tables else next(iter(tables.values()))
+                columns.append(dict(title=f"{title} = {value:g}", legend_title="model", time=any_table.time.values,
+                                    curves=curves))
+    if columns:
+        plots.figure_ke_curves(columns, os.path.join(out_dir, "mechanism_ke.png"),
+                               rows=(("kinetic_energy", "total kinetic energy [m g d]"),),
+                               suptitle="Each ablation against the correct model (mean ± s.e. over replicas)")
+
+
 def _curves(table, value_label, rows):
     curves = {}
     for value in np.unique(table.value.values):
@@ -124,8 +161,12 @@ def reproduce(out_dir, grid_name: str = "quick", progress: bool = True) -> str:
     for k, study in enumerate(all_studies):
         _log(progress, f"study {k + 1}/{len(all_studies)}: {study.name}")
         tables[study.name] = runner.run_study(grid, study, out_dir, log=lambda m: _log(progress, m))
+        if grid.variant_replicas and k == 0:
+            _model_checks(grid, out_dir, progress)     # cheap, and the switch-on needs only this first sweep
     _checks(grid, out_dir, progress)
     figures(out_dir, tables, grid, progress)
+    if grid.variant_replicas:
+        mechanism_figure(out_dir, tables, grid)
     text = report_from_dir(out_dir)
     _log(progress, f"done in {time.perf_counter() - started:.0f} s: {os.path.join(out_dir, 'REPORT.md')}")
     return text

@@ -83,7 +83,7 @@ def run_part(part: specs.Part, path: str, sig: str, resume: xr.Dataset | None = 
         ds = sweep(_params(part), list(part.radii), list(part.ns), replicas=part.replicas, seed=part.seed,
                    steps=part.steps, dt=part.dt, record_every=part.record_every, speed=part.speed,
                    zero_momentum=part.zero_momentum, band_width=part.band_width, trajectory=part.trajectory,
-                   dtype=np.float64 if part.x64 else np.float32, chunk_steps=50000, **kw)
+                   integrator=part.integrator, dtype=np.float64 if part.x64 else np.float32, chunk_steps=50000, **kw)
     write_netcdf(ds, path)
     return ds
 

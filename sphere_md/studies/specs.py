@@ -32,6 +32,7 @@ class Part:
     trajectory: bool = True
     x64: bool = False
     seed: int = 0
+    integrator: str = "verlet"
 
     def to_dict(self) -> dict:
         out = dataclasses.asdict(self)
@@ -146,19 +147,62 @@ def reading_studies(grid) -> list:
     return out
 
 
+VARIANTS = ("halfdt", "gear")
+
+
+def variant_name(base: str, variant: str) -> str:
+    """The study of ``base``'s smallest and largest members rerun at dt / 2 ("halfdt") or with Gear ("gear")."""
+    return f"{base}__{variant}"
+
+
+def variant_studies(grid, study: Study) -> list:
+    """The dt / 2 and Gear reruns of ``study``'s smallest and largest values (``grid.variant_replicas``
+    replicas, the same seeds, float32); no Gear study for an ablation Gear cannot carry."""
+    from sphere_md.ablations import VERLET_ONLY
+
+    out = []
+    for variant in VARIANTS:
+        if variant == "gear" and study.column in VERLET_ONLY:
+            continue
+        parts = []
+        for part in study.parts:
+            values = dict(radii=(min(part.radii), max(part.radii))) if study.value_dim == "radius" else {}
+            if study.value_dim == "n" and part.ns[0] not in (min(grid.ns), max(grid.ns)):
+                continue
+            if variant == "halfdt":
+                change = dict(dt=part.dt / 2, steps=2 * part.steps, record_every=2 * part.record_every)
+            else:
+                change = dict(integrator="gear")
+            parts.append(dataclasses.replace(part, replicas=grid.variant_replicas, **values, **change))
+        out.append(Study(variant_name(study.name, variant), study.value_dim, tuple(parts), column=study.column))
+    return out
+
+
+def _mechanism_order(grid, main, gravity_off, ablations, ablations_off) -> list:
+    """The mechanism grid's order: the paper's own protocols first for every model (fixed-latitude radius and N
+    sweeps, gravity off), then the fixed-band-width sweeps, then the dt / 2 and Gear variants."""
+    first = [s for s in main + ablations if not s.name.startswith("radius_band_width")]
+    later = [s for s in main + ablations if s.name.startswith("radius_band_width")]
+    variants = [v for s in first for v in variant_studies(grid, s)]
+    return first + gravity_off + ablations_off + later + variants
+
+
 def studies(grid) -> list:
     """Every study of ``grid`` in run order: what the correct model's rows need first (main sweeps, gravity off,
     their reruns), then the readings, then the ablations with their reruns, so that an interrupted grid has
-    judged the paper's claims before it spends time on the mistakes."""
-    main = [_radius_study(grid, p, "none", grid.replicas) for p in plan.RADIUS_PROTOCOLS]
+    judged the paper's claims before it spends time on the mistakes (a grid with variants: _mechanism_order)."""
+    main = [_radius_study(grid, p, "none", grid.replicas) for p in grid.main_protocols]
     main.append(_number_study(grid, "none", grid.replicas))
     ablations = []
     for ablation in grid.ablations:
-        ablations.append(_radius_study(grid, "latitude", ablation, grid.ablation_replicas))
+        for protocol in grid.ablation_protocols:
+            ablations.append(_radius_study(grid, protocol, ablation, grid.ablation_replicas))
         ablations.append(_number_study(grid, ablation, grid.ablation_replicas))
     gravity_off = gravity_off_studies(grid)
     ablations_off = [s for ablation in grid.ablations for s in gravity_off_studies(grid, ablation)]
     chosen = plan.RERUN_STUDIES.get(grid.name)
     reruns = [rerun_of(s) for s in main if chosen is None or s.name in chosen]
     ablation_reruns = [rerun_of(s) for s in ablations if chosen is None or s.name in chosen]
+    if grid.variant_replicas:
+        return _mechanism_order(grid, main, gravity_off, ablations, ablations_off) + reruns + ablation_reruns
     return main + gravity_off + reruns + reading_studies(grid) + ablations + ablations_off + ablation_reruns
