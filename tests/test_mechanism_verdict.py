@@ -95,6 +95,9 @@ def test_switch_on_row_three_ways():
     assert mv.switch_on_row([0.2, 0.25, 0.22, 0.3])["verdict"] == "supported"
     assert mv.switch_on_row([-0.01, -0.012, -0.011, -0.009])["verdict"] == "contradicted"
     assert mv.switch_on_row([-0.5, 0.6, 0.1, -0.2])["verdict"] == "inconclusive"
+    split = mv.switch_on_row([0.2, 0.25, 0.22, -0.01, -0.012, -0.011], [5, 5, 5, 40, 40, 40])
+    assert [p["verdict"] for p in split["per_radius"]] == ["supported", "contradicted"]
+    assert split["verdict"] == "inconclusive"
 
 
 def test_mechanism_grid_plan():
@@ -153,7 +156,7 @@ def test_report_section_is_rendered_from_the_verdicts():
     variants = {"plateau_vs_dt": {"verdict": "same", "per_base": {}}, "verlet_vs_gear": {"verdict": "same",
                                                                                          "per_base": {}}}
     checks = {"head_on": {"ratios": [0.07, 0.071], "e_squared": 0.0669},
-              "switch_on": {"mean": 0.3, "ci_low": 0.2, "ci_high": 0.4, "verdict": "supported"}}
+              "switch_on": mv.switch_on_row([0.2, 0.25, 0.22, 0.3] * 2, [5] * 4 + [40] * 4)}
     facts = mv.closing({"radial-to-tangential": {"rows": rows, "checks": passes}})
     m = {"mechanism": {"models": {"radial-to-tangential": dict(checks=checks, passes=passes, variants=variants)},
                        "closing": facts, "closing_text": mv.closing_text(facts)}}

@@ -194,7 +194,8 @@ def _model_checks(checks: dict, column: str) -> dict:
     if f"switch_on__{column}.nc" in checks:
         from sphere_md.studies.mechanism_verdict import switch_on_row
 
-        out["switch_on"] = switch_on_row(checks[f"switch_on__{column}.nc"].rise_per_disk.values)
+        ds = checks[f"switch_on__{column}.nc"]
+        out["switch_on"] = switch_on_row(ds.rise_per_disk.values, ds.radius.values)
     return out
 
 

@@ -96,12 +96,23 @@ def variant_rows(metrics: dict, column: str) -> dict:
     return out
 
 
-def switch_on_row(rise_per_disk) -> dict:
-    """Growth from the correct model's settled state with the ablation switched on: the CI of the mean rise of
-    KE - KE_rot per disk (max over the run minus its start) against SWITCH_ON_MARGIN."""
+def switch_on_row(rise_per_disk, radius=None) -> dict:
+    """Growth from the correct model's settled state with the ablation switched on: per radius, the CI of the
+    mean rise of KE - KE_rot per disk (max over the run minus its start) against SWITCH_ON_MARGIN; the verdict
+    is decided when every radius agrees (a pile at rest cannot be pushed by a thrust along its velocity, so the
+    radii can differ: each is printed)."""
     values = np.asarray(rise_per_disk, np.float64)
-    result = statistics.mean_test(values, threshold=plan.SWITCH_ON_MARGIN, confidence=plan.CONFIDENCE)
-    return {k: result.get(k) for k in ("mean", "ci_low", "ci_high", "n", "df", "verdict", "p_value")}
+    radius = np.zeros(values.size) if radius is None else np.asarray(radius, np.float64)
+    keys = ("mean", "ci_low", "ci_high", "n", "df", "verdict", "p_value")
+    per_radius = []
+    for r in np.unique(radius):
+        result = statistics.mean_test(values[radius == r], threshold=plan.SWITCH_ON_MARGIN, confidence=plan.CONFIDENCE)
+        per_radius.append(dict(radius=float(r), **{k: result.get(k) for k in keys}))
+    pooled = statistics.mean_test(values, threshold=plan.SWITCH_ON_MARGIN, confidence=plan.CONFIDENCE)
+    out = {k: pooled.get(k) for k in keys}
+    out["verdict"] = statistics.combined_verdict(p["verdict"] for p in per_radius)
+    out["per_radius"] = per_radius
+    return out
 
 
 def passes_checks(checks: dict) -> dict:

@@ -190,7 +190,8 @@ def _mechanism(m: dict) -> list:
                 if "collision" in c else "not run")
         audit = (f"{', '.join(_g(x, 2) for x in c['audit']['relative'])}; {c['audit']['ratio']:.2f}x"
                  if "audit" in c else "not run")
-        switch = (f"{_ci(c['switch_on'])} **{c['switch_on']['verdict']}**" if "switch_on" in c
+        switch = ("; ".join(f"R {p['radius']:g}: {_ci(p)} {p['verdict']}" for p in c["switch_on"]["per_radius"])
+                  + f" → **{c['switch_on']['verdict']}**" if "switch_on" in c
                   else ("–" if column == "none" else "not run"))
         passes = ", ".join(f"{k[-1]}: {'–' if v is None else ('yes' if v else '**no**')}"
                            for k, v in data["passes"].items())
