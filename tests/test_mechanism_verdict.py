@@ -163,6 +163,7 @@ def test_report_section_is_rendered_from_the_verdicts():
     text = "\n".join(_mechanism(m))
     assert "| radial-to-tangential |" in text and "0.07, 0.071" in text and "**supported**" in text
     assert "Reproducing all four claims" in text
+    assert "could not have seen these ablations" in text and "`radial-to-tangential` (6% off e^2)" in text
     facts = mv.closing({"radial-to-tangential": {"rows": rows, "checks": dict(passes, check_2=False)}})
     m["mechanism"].update(closing=facts, closing_text=mv.closing_text(facts))
     assert "No model reproduces" in "\n".join(_mechanism(m))

@@ -198,6 +198,17 @@ def _mechanism(m: dict) -> list:
         lines.append(f"| {'correct model' if column == 'none' else column} | {fall} | {head} | {fig4} | {audit} | "
                      f"{switch} | {_variant_text(data['variants']['plateau_vs_dt'])} | "
                      f"{_variant_text(data['variants']['verlet_vs_gear'])} | {passes} |")
+    unseen = []
+    for column, data in mech["models"].items():
+        head = data["checks"].get("head_on")
+        if column != "none" and head and head["ratios"] and data["passes"].get("check_2"):
+            deviation = max(abs(r / head["e_squared"] - 1) for r in head["ratios"])
+            if deviation > plan.CHECK_HEAD_ON_TOLERANCE:
+                unseen.append(f"`{column}` ({deviation:.0%} off e^2)")
+    if unseen:
+        lines += ["", "The paper's check 2 as worded (the equal-speed pair's KE falls to zero) passes for "
+                  + ", ".join(unseen) + " although each meeting's KE ratio is not e^2: that check could not have "
+                  "seen these ablations; a comparison with e^2 = exp(-2 beta t_c) could."]
     lines += ["", "**Which mistake reproduces the paper.** " + mech["closing_text"], ""]
     return lines
 
