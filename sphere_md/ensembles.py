@@ -396,8 +396,6 @@ def members_dataset(result: MembersResult, *, params: Params, radii, ns, replica
     series = result.series
     data = {}
     for name in SERIES:
-        if name == "ablation_energy" and params.ablation == "none":
-            continue      # written only with an ablation on (as in a run file)
         data[name] = (MEMBER_DIMS + ("time",), _member_reshape(series[name], grid))
     data["max_pair_dissipative_power"] = (MEMBER_DIMS + ("time",), _member_reshape(series["max_pair_power"], grid))
     if "trajectory_theta" in series:
@@ -579,7 +577,7 @@ def resume_sweep(ds: xr.Dataset, *, callback=None, shard: bool = True, attrs: di
     for name in names:
         var = "max_pair_dissipative_power" if name == "max_pair_power" else name
         if var == "ablation_energy" and var not in ds and str(a.get("ablation", "none")) == "none":
-            previous[name] = np.zeros((n_members,) + ds.time.shape, ds["kinetic_energy"].dtype)  # only with one
+            previous[name] = np.zeros((n_members,) + ds.time.shape, ds["kinetic_energy"].dtype)  # an older file
             continue
         if var not in ds:
             raise FileFormatError(f"{where} lacks the series {var}; it cannot be resumed")

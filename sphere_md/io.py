@@ -94,10 +94,8 @@ def to_xarray(result, attrs: dict | None = None) -> xr.Dataset:
     series = result.series
     data = {}
     for name in ("kinetic_energy", "potential_energy", "total_energy", "dissipated_energy", "n_contacts",
-                 "angular_momentum_z", "kinetic_energy_rotation", "injected_energy"):
+                 "angular_momentum_z", "kinetic_energy_rotation", "injected_energy", "ablation_energy"):
         data[name] = ("time", np.asarray(series[name]))
-    if result.params.ablation != "none" and "ablation_energy" in series:
-        data["ablation_energy"] = ("time", np.asarray(series["ablation_energy"]))
     if "max_pair_power" in series:
         data["max_pair_dissipative_power"] = ("time", np.asarray(series["max_pair_power"]))
     if "kinetic_energy_spin" in series:   # --spin: sum I omega^2 / 2 (total_energy includes it)

@@ -177,8 +177,8 @@ def test_head_on_state_on_the_equator_stays_there_under_every_ablation():
 
 def test_cli_runs_every_ablation_and_info_prints_its_energy(tmp_path):
     """`sphere-md run --ablation NAME` and `sweep` accept the ablations (their choices are params.ABLATIONS: the
-    ones not run here are in the parser's list), the file holds ablation_energy (and not without one), `info`
-    prints it; Gear with norm-kept-projection exits 2 with one line and writes nothing."""
+    ones not run here are in the parser's list), the file's ablation_energy is non-zero exactly with one, `info`
+    prints it (the variable is zero without one); Gear with norm-kept-projection exits 2 with one line and writes nothing."""
     import contextlib
     import io
 
@@ -195,7 +195,8 @@ def test_cli_runs_every_ablation_and_info_prints_its_energy(tmp_path):
                             "--steps", "100", "--record-every", "50", "--no-progress"])
         assert code == 0, err
         with xr.open_dataset(out) as ds:
-            assert ("ablation_energy" in ds) == (ablation != "none") and ds.attrs["ablation"] == ablation
+            assert (float(np.abs(ds.ablation_energy).max()) > 0) == (ablation != "none")
+            assert ds.attrs["ablation"] == ablation
         text = io.StringIO()
         with contextlib.redirect_stdout(text):
             assert main(["info", str(out)]) == 0

@@ -168,3 +168,26 @@ def test_report_section_is_rendered_from_the_verdicts():
     m["mechanism"].update(closing=facts, closing_text=mv.closing_text(facts))
     assert "No model reproduces" in "\n".join(_mechanism(m))
     assert _mechanism({"mechanism": None}) == []
+
+
+def test_stationarity_tells_a_trend_from_a_plateau():
+    values = np.repeat([5.0, 40.0], 6)
+    rng = np.random.default_rng(3)
+    flat = {"value": values, "ok": np.ones(12, bool), "late_drift": rng.normal(0, 0.002, 12),
+            "t_settle": np.full(12, 30.0)}
+    rising = dict(flat, late_drift=0.2 + rng.normal(0, 0.01, 12))
+    assert mv.stationarity_row({"number": flat}, "none")["verdict"] == "stationary"
+    assert mv.stationarity_row({"number__x": rising}, "x")["verdict"] == "trending"
+    assert mv.stationarity_row({}, "x")["verdict"] == "not run"
+
+
+def test_late_drift_of_a_member():
+    from sphere_md.studies.judge import member_metrics
+
+    t = np.linspace(0, 100, 401)
+    series = {"potential_energy": np.zeros_like(t), "dissipated_energy": np.zeros_like(t),
+              "injected_energy": np.zeros_like(t)}
+    plateau = member_metrics(t, dict(series, kinetic_energy=1.0 + 9.0 * np.exp(-t / 5)))
+    ramp = member_metrics(t, dict(series, kinetic_energy=10.0 - 0.05 * t))
+    assert abs(plateau["late_drift"]) < 1e-3
+    assert ramp["late_drift"] == pytest.approx(-0.05 * 37.5 / 10.0, rel=0.05)

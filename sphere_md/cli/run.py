@@ -302,7 +302,7 @@ def _resumed_run(args):
     for name in names:
         var = "max_pair_dissipative_power" if name == "max_pair_power" else name
         if var == "ablation_energy" and var not in ds and str(a.get("ablation", "none")) == "none":
-            previous[name] = np.zeros(ds.time.shape, ds["kinetic_energy"].dtype)   # written only with an ablation
+            previous[name] = np.zeros(ds.time.shape, ds["kinetic_energy"].dtype)   # a file from before it existed
             continue
         if var not in ds:
             raise FileFormatError(f"{where} lacks the series {var}; it cannot be resumed")

@@ -209,7 +209,8 @@ def evaluate_mechanism(metrics: dict, rows: dict, checks: dict, columns: list) -
         variants = mv.variant_rows(metrics, column)
         model_checks = _model_checks(checks, column)
         passes = mv.passes_checks(dict(model_checks, verlet_vs_gear=variants["verlet_vs_gear"]["verdict"]))
-        per_model[column] = dict(variants=variants, checks=model_checks, passes=passes)
+        per_model[column] = dict(variants=variants, checks=model_checks, passes=passes,
+                                 stationarity=mv.stationarity_row(metrics, column))
         closing_input[column] = dict(rows=rows[column], checks=passes)
     facts = mv.closing(closing_input)
     return dict(models=per_model, closing=facts, closing_text=mv.closing_text(facts))

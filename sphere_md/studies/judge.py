@@ -14,6 +14,9 @@ so the tests feed them synthetic data.  Metrics of a member (from its series alo
                                         [TAIL_START t_settle, end] (NaN: not settled, or the fit failed)
   late_rotation, late_free, late_interacting, late_n_free   their means over the late window
   mech_initial, mech_final, dissipated_final                 E_mech(0), E_mech(T), the dissipated work W(T)
+  late_drift                            (mean KE of the last of STATIONARY_BLOCKS equal blocks of the run's second
+                                        half - mean of its first block) / ke_peak: whether the block means still
+                                        trend at the end of the horizon
   audit_drift_tail, audit_drift_late    max |r(t) - r(t_w)| over the tail window (the late window when there is
                                         none) and over the late window, r = KE + PE + W - E_injected the energy
                                         audit and t_w the window's start: the energy the numerics (integration
@@ -32,7 +35,8 @@ from sphere_md.studies import plan, statistics
 
 MEMBER_METRICS = ("ke_initial", "ke_peak", "t_peak", "pe_released", "ke_late", "mech_rise", "ke_growth", "t_settle",
                   "c_exponential", "c_haff", "late_rotation", "late_free", "late_interacting", "late_n_free",
-                  "mech_initial", "mech_final", "dissipated_final", "audit_drift_tail", "audit_drift_late")
+                  "mech_initial", "mech_final", "dissipated_final", "audit_drift_tail", "audit_drift_late",
+                  "late_drift")
 
 
 def _finite(x):
@@ -61,6 +65,9 @@ def member_metrics(time, series: dict) -> dict:
                if t.size > 1 else 0.0, ke_growth=float(np.nanmax(ke) / ke[0] - 1) if ke[0] > 0 else math.nan,
                t_settle=t_settle, mech_initial=float(mech[0]), mech_final=float(mech[-1]),
                dissipated_final=float(np.asarray(series["dissipated_energy"], np.float64)[-1]))
+    blocks = np.array_split(np.flatnonzero(t >= 0.5 * (t[0] + t[-1])), plan.STATIONARY_BLOCKS)
+    out["late_drift"] = (float((np.mean(ke[blocks[-1]]) - np.mean(ke[blocks[0]])) / max(ke_peak, 1e-300))
+                         if all(b.size for b in blocks) else math.nan)
     interacting = np.asarray(series.get("interacting", np.full(t.size, np.nan)), np.float64)
     audit = mech + np.asarray(series["dissipated_energy"], np.float64) - np.asarray(series["injected_energy"],
                                                                                     np.float64)

@@ -96,6 +96,37 @@ def variant_rows(metrics: dict, column: str) -> dict:
     return out
 
 
+def stationarity_row(metrics: dict, column: str) -> dict:
+    """Per sweep of the model and per value: did the block means stop trending by the end of the horizon?  The
+    CI over replicas of late_drift (judge.member_metrics) inside +-STATIONARY_MARGIN: "stationary"; wholly
+    outside: "trending"; else inconclusive; with the slowest member's settling time t_s (when the plateau
+    formed)."""
+    out, verdicts = {}, []
+    for base in ("radius_latitude", "radius_band_width", "number"):
+        name = _column_name(base, column)
+        if name not in metrics:
+            continue
+        m, per_value = metrics[name], []
+        for value in np.unique(m["value"]):
+            sel = (m["value"] == value) & m["ok"]
+            drift = m["late_drift"][sel]
+            drift = drift[np.isfinite(drift)]
+            result = statistics.mean_test(drift, threshold=0.0, confidence=plan.CONFIDENCE) if drift.size else {}
+            low, high = result.get("ci_low"), result.get("ci_high")
+            margin = plan.STATIONARY_MARGIN
+            verdict = ("inconclusive" if low is None or high is None else "stationary" if -margin <= low and
+                       high <= margin else "trending" if high < -margin or low > margin else "inconclusive")
+            settle = m["t_settle"][sel]
+            per_value.append(dict(value=float(value), mean=result.get("mean"), ci_low=low, ci_high=high,
+                                  verdict=verdict, t_settle_max=float(np.nanmax(settle)) if np.isfinite(settle).any()
+                                  else None))
+            verdicts.append(verdict)
+        out[base] = per_value
+    combined = ("not run" if not verdicts else "stationary" if all(v == "stationary" for v in verdicts)
+                else "trending" if "trending" in verdicts else "inconclusive")
+    return dict(verdict=combined, per_base=out)
+
+
 def switch_on_row(rise_per_disk, radius=None) -> dict:
     """Growth from the correct model's settled state with the ablation switched on: per radius, the CI of the
     mean rise of KE - KE_rot per disk (max over the run minus its start) against SWITCH_ON_MARGIN; the verdict

@@ -58,6 +58,10 @@ COLLISION_TOLERANCE = 5e-3     # Fig. 4: (KE_after - KE_cm) / KE_rel within this
 # 95 % CI of their late-KE ratio lies inside [1 / EQUIVALENCE_RATIO, EQUIVALENCE_RATIO] (and differ when it lies
 # wholly outside); the same rule says whether a plateau changes at dt / 2.
 EQUIVALENCE_RATIO = 1.25
+# Stationarity at the end of a horizon: the last of STATIONARY_BLOCKS blocks of the run's second half against its
+# first, over the peak KE; "stationary" when the CI over replicas lies in +-STATIONARY_MARGIN.
+STATIONARY_BLOCKS = 4
+STATIONARY_MARGIN = 0.02
 SWITCH_ON_MARGIN = 1e-3        # switch-on: rise of KE - KE_rot per disk above this [m g d] counts as growth
 
 

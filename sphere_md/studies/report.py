@@ -209,6 +209,16 @@ def _mechanism(m: dict) -> list:
         lines += ["", "The paper's check 2 as worded (the equal-speed pair's KE falls to zero) passes for "
                   + ", ".join(unseen) + " although each meeting's KE ratio is not e^2: that check could not have "
                   "seen these ablations; a comparison with e^2 = exp(-2 beta t_c) could."]
+    lines += ["", f"Stationarity at the end of the horizon (mean KE of the last of {plan.STATIONARY_BLOCKS} blocks of "
+              f"the second half minus its first, over the peak KE; “stationary” when the CI lies in "
+              f"±{plan.STATIONARY_MARGIN:g}) and when the plateau formed (the slowest member's t_s):", "",
+              "| model | sweep: value drift [CI] verdict (slowest t_s) | verdict |", "|---|---|---|"]
+    for column, data in mech["models"].items():
+        st = data.get("stationarity", {"verdict": "not run", "per_base": {}})
+        cells = "; ".join(f"{base} {p['value']:g}: {_ci(p)} {p['verdict']} ({_g(p['t_settle_max'])})"
+                          for base, values in st["per_base"].items() for p in values)
+        lines.append(f"| {'correct model' if column == 'none' else column} | {cells or 'not run'} | "
+                     f"**{st['verdict']}** |")
     lines += ["", "**Which mistake reproduces the paper.** " + mech["closing_text"], ""]
     return lines
 
