@@ -21,9 +21,11 @@ dashpot velocity; experiments/lammps_crosscheck.py uses it to reproduce LAMMPS s
 phi += phi' dt that keeps the coordinate velocities (theta', phi') (and the coordinate acceleration):
 the classic mistake of dropping the Christoffel terms (physics.md section 3); the KE change of the drift is its
 injected energy.  The chord family (``radial-to-tangential``, ``norm-kept-projection``) rewrites the velocity
-after each half kick with the radial load of the force evaluation that kick used
-(:func:`sphere_md.ablations.chord_kick`; the KE it adds is injected energy), and v_pred gets the same rewrite
-with the old load.  An ablation's extra force power is integrated with the dissipation's trapezoid.
+in each half kick with the radial load of the force evaluation that kick uses
+(:func:`sphere_md.ablations.chord_kick`; the KE it adds is injected energy): after the first half kick, and
+before the second (its mirror image, so that the splitting is symmetric and the audit second order: measured
+residual ratio 4.06 when dt halves, against 2.67 with the rewrite after both kicks); v_pred gets the same
+rewrite with the old load.  An ablation's extra force power is integrated with the dissipation's trapezoid.
 """
 
 from __future__ import annotations
