@@ -125,6 +125,7 @@ def test_mechanism_grid_plan():
             assert all(p.integrator == "gear" for p in studies[number_gear].parts)
     order = list(studies)
     assert order.index("radius_band_width") > order.index(plan.number_study_name(grid.ablations[-1]))
+    assert order.index("radius_band_width") > order.index(specs.variant_name("number", "gear"))
 
 
 def test_switch_on_and_audit_tables_at_test_size():

@@ -180,11 +180,12 @@ def variant_studies(grid, study: Study) -> list:
 
 def _mechanism_order(grid, main, gravity_off, ablations, ablations_off) -> list:
     """The mechanism grid's order: the paper's own protocols first for every model (fixed-latitude radius and N
-    sweeps, gravity off), then the fixed-band-width sweeps, then the dt / 2 and Gear variants."""
+    sweeps, gravity off), then their dt / 2 and Gear variants (the plateau-vs-dt row and the paper's fourth
+    check, at a third of a sweep's cost each), then the fixed-band-width sweeps (the costliest)."""
     first = [s for s in main + ablations if not s.name.startswith("radius_band_width")]
     later = [s for s in main + ablations if s.name.startswith("radius_band_width")]
     variants = [v for s in first for v in variant_studies(grid, s)]
-    return first + gravity_off + ablations_off + later + variants
+    return first + gravity_off + ablations_off + variants + later
 
 
 def studies(grid) -> list:
