@@ -19,7 +19,8 @@ direction at i):
                           turned into speed: rho_i = (h / m) sum_j F_n,ij sin(a_ij) (signed: the unclamped dashpot
                           can pull), then v_i <- w_i + |rho_i| w_i / |w_i| in each half kick of length h
                           (no change when w_i = 0; in Verlet's second half the rewrite precedes the kick, the
-                          mirror image of the first: :mod:`sphere_md.integrators.verlet`).  Gear: the force |sum_j F_n,ij sin(a_ij)| v_i / |v_i|.
+                          mirror image of the first: :mod:`sphere_md.integrators.verlet`).
+                          Gear: the force |sum_j F_n,ij sin(a_ij)| v_i / |v_i|.
 ``norm-kept-projection``  the same kick, v_i <- |w_i + rho_i n_i| w_i / |w_i| = sqrt(|w_i|^2 + rho_i^2) w_i / |w_i|
                           (adds m rho_i^2 / 2 a kick: power ~ dt, no continuous-time form, so Verlet only).
 ``coordinate-normal``     the paper's literal n and s, at each disk in its own frame: d theta = theta_j - theta_i,

@@ -18,6 +18,8 @@ from sphere_md.params import Params
 
 #: The audit of the mechanism issue: float64, N = 100, R = 6, t = 10, dt = 5e-4 and 2.5e-4.
 AUDIT = dict(n=100, radius=6.0, duration=10.0, dts=(5e-4, 2.5e-4), seed=0)
+#: The files each model writes (the correct model has no switch-on).
+MODEL_CHECK_KINDS = ("check_fall", "check_head_on", "fig4_collision", "audit", "switch_on")
 #: Switch-on: members of the correct model's fixed-latitude sweep continued with the ablation on.
 SWITCH_ON_DURATION = 40.0
 
@@ -116,6 +118,19 @@ def switch_on_table(raw_sweep: xr.Dataset, ablation: str, *, duration: float = S
     return ds
 
 
+def column_checks_subprocess(column: str, out_dir: str, *, tiny: bool = False, raw_sweep_path=None) -> None:
+    """:func:`column_checks` in a fresh Python process (each model compiles about ten programs: jaxlib's JIT
+    memory ran out after ~60 in one process)."""
+    import subprocess
+    import sys
+
+    command = [sys.executable, "-m", "sphere_md.studies.ablation_checks", column, out_dir, str(int(tiny)),
+               raw_sweep_path or ""]
+    done = subprocess.run(command, capture_output=True, text=True)
+    if done.returncode != 0:
+        raise RuntimeError(f"the checks of {column} failed: {done.stderr.strip().splitlines()[-1:]}")
+
+
 def column_checks(column: str, out_dir: str, *, tiny: bool = False, progress=None, raw_sweep_path=None) -> dict:
     """Write (once) every per-model experiment of ``column`` into ``out_dir``; return {kind: path}."""
     from sphere_md.studies import checks
@@ -145,3 +160,17 @@ def column_checks(column: str, out_dir: str, *, tiny: bool = False, progress=Non
             write_netcdf(ds, path)
         written[kind] = path
     return written
+
+
+def main(argv=None) -> int:
+    import sys
+
+    column, out_dir, tiny, raw = sys.argv[1:] if argv is None else argv
+    column_checks(column, out_dir, tiny=bool(int(tiny)), raw_sweep_path=raw or None)
+    return 0
+
+
+if __name__ == "__main__":
+    import sys
+
+    sys.exit(main())

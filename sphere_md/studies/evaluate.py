@@ -16,11 +16,10 @@ import os
 import numpy as np
 
 from sphere_md.studies import judge, plan, statistics
+from sphere_md.studies.ablation_checks import MODEL_CHECK_KINDS  # the per-model files: <kind>__<model>.nc
 from sphere_md.studies.specs import reading_slug
 
 CHECK_FILES = ("check_fall.nc", "check_head_on.nc", "check_flat.nc", "fig4_collision.nc")
-#: The mechanism grid's per-model experiments (sphere_md.studies.ablation_checks): <kind>__<model>.nc
-MODEL_CHECK_KINDS = ("check_fall", "check_head_on", "fig4_collision", "audit", "switch_on")
 
 
 def load_folder(out_dir: str) -> tuple[dict, dict]:

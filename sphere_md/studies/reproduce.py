@@ -59,8 +59,12 @@ def _model_checks(grid, out_dir, progress) -> None:
 
     raw = os.path.join(out_dir, "raw", f"{plan.radius_study_name('latitude')}__0.nc")
     for column in ("none", *grid.ablations):
-        ablation_checks.column_checks(column, out_dir, tiny=grid.name.startswith("tiny"), raw_sweep_path=raw,
-                                      progress=lambda m: _log(progress, m))
+        kinds = ablation_checks.MODEL_CHECK_KINDS if column != "none" else ablation_checks.MODEL_CHECK_KINDS[:-1]
+        if all(os.path.exists(ablation_checks.check_path(out_dir, kind, column)) for kind in kinds):
+            continue
+        _log(progress, f"checks, collision, audit and switch-on of {column}")
+        ablation_checks.column_checks_subprocess(column, out_dir, tiny=grid.name.startswith("tiny"),
+                                                 raw_sweep_path=raw)
 
 
 def mechanism_figure(out_dir, tables, grid) -> None:
@@ -160,7 +164,8 @@ def reproduce(out_dir, grid_name: str = "quick", progress: bool = True) -> str:
     all_studies = specs.studies(grid)
     for k, study in enumerate(all_studies):
         _log(progress, f"study {k + 1}/{len(all_studies)}: {study.name}")
-        tables[study.name] = runner.run_study(grid, study, out_dir, log=lambda m: _log(progress, m))
+        tables[study.name] = runner.run_study(grid, study, out_dir, log=lambda m: _log(progress, m),
+                                              isolate=bool(grid.variant_replicas))
         if grid.variant_replicas and k == 0:
             _model_checks(grid, out_dir, progress)     # cheap, and the switch-on needs only this first sweep
     _checks(grid, out_dir, progress)

@@ -89,18 +89,21 @@ def run_part(part: specs.Part, path: str, sig: str, resume: xr.Dataset | None = 
 
 
 def _run_part_subprocess(part: specs.Part, path: str, sig: str) -> xr.Dataset:
+    """The part in a fresh Python process (float64 parts, and every part of a grid run isolated: jaxlib's JIT
+    memory ran out after ~60 compiled programs in one process, "LLVM ERROR: Unable to allocate section memory")."""
     from sphere_md.io import open_sphere_md
 
-    env = dict(os.environ, JAX_ENABLE_X64="1")
+    env = dict(os.environ, JAX_ENABLE_X64="1" if part.x64 else "0")
     command = [sys.executable, "-m", "sphere_md.studies.runner", json.dumps(part.to_dict()), path, sig]
     done = subprocess.run(command, env=env, capture_output=True, text=True)
     if done.returncode != 0:
-        raise RuntimeError(f"the float64 part {path} failed: {done.stderr.strip().splitlines()[-1:]}")
+        raise RuntimeError(f"the part {path} failed: {done.stderr.strip().splitlines()[-1:]}")
     return open_sphere_md(path)
 
 
-def run_study(grid, study: specs.Study, out_dir: str, log=None) -> xr.Dataset:
-    """The study's table, from the folder if it is there (same signature), else by running its parts."""
+def run_study(grid, study: specs.Study, out_dir: str, log=None, isolate: bool = False) -> xr.Dataset:
+    """The study's table, from the folder if it is there (same signature), else by running its parts (each in
+    its own process with ``isolate``; float64 parts always)."""
     sig = signature(grid, study)
     table_path = os.path.join(out_dir, f"table_{study.name}.nc")
     if os.path.exists(table_path) and _stale_table(table_path, sig):
@@ -122,7 +125,7 @@ def run_study(grid, study: specs.Study, out_dir: str, log=None) -> xr.Dataset:
         if log:
             log(f"{study.name} part {k + 1}/{len(study.parts)}: R {list(part.radii)} N {list(part.ns)} x "
                 f"{part.replicas}, {part.steps} steps of {part.dt:g}" + (" (float64)" if part.x64 else ""))
-        if part.x64:
+        if part.x64 or isolate:
             parts.append(_run_part_subprocess(part, path, part_sig))
         else:
             parts.append(run_part(part, path, part_sig, resume=existing))
@@ -139,8 +142,8 @@ def main(argv=None) -> int:
     part_json, path, sig = argv
     import jax
 
-    jax.config.update("jax_enable_x64", True)
     part = specs.Part.from_dict(json.loads(part_json))
+    jax.config.update("jax_enable_x64", bool(part.x64))
     from sphere_md.io import open_sphere_md
 
     resume = open_sphere_md(path) if os.path.exists(path) else None
