@@ -178,7 +178,7 @@ def _mechanism(m: dict) -> list:
              f"the plateau at dt / 2 and the paper's check 4 (Verlet against Gear): “same” when the 95 % CI of the "
              f"ratio lies in [1/{plan.EQUIVALENCE_RATIO:g}, {plan.EQUIVALENCE_RATIO:g}], “different” when wholly "
              "outside.", "",
-             "| model | check 1: final KE | check 2: KE ratio per meeting (e^2) | Fig. 4: ratio (e^2) | audit "
+             "| model | check 1: final KE | check 2: KE ratio per meeting (e^2) | Fig. 4: ratio (e^2), gain | audit "
              "(relative; fall) | switch-on: rise per disk [CI] | plateau at dt / 2 | check 4: Verlet vs Gear | "
              "passes checks 1-4 |", "|" + "---|" * 9]
     for column, data in mech["models"].items():
@@ -186,7 +186,9 @@ def _mechanism(m: dict) -> list:
         fall = f"{_g(c['fall']['final_kinetic_energy'])}" if "fall" in c else "not run"
         head = (f"{', '.join(_g(x, 4) for x in c['head_on']['ratios'])} ({_g(c['head_on']['e_squared'], 4)})"
                 if "head_on" in c else "not run")
-        fig4 = (f"{_g(c['collision']['relative_ratio'][-1], 5)} ({_g(c['collision']['e_squared'], 5)})"
+        fine = int(np.argmin(c["collision"]["dt"])) if "collision" in c else 0
+        fig4 = (f"{_g(c['collision']['relative_ratio'][fine], 5)} ({_g(c['collision']['e_squared'], 5)}); KE after "
+                f"- (KE_cm + e^2 KE_rel) = {_g(c['collision'].get('gain_over_correct'), 3)}"
                 if "collision" in c else "not run")
         audit = (f"{', '.join(_g(x, 2) for x in c['audit']['relative'])}; {c['audit']['ratio']:.2f}x"
                  if "audit" in c else "not run")
