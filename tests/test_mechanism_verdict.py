@@ -81,6 +81,21 @@ def test_closing_names_the_model_that_reproduces_the_paper_and_why_the_others_ar
     latitude_only = _rows(lambda key: "inconclusive" if key.endswith("band_width") else "supported")
     one = mv.closing({"x": {"rows": latitude_only, "checks": all_checks}})["models"]["x"]
     assert one["protocols"] == ["latitude"] and one["status"] == "reproduces the paper"
+    # a protocol whose only missing rows are not run yet leaves the model undecided, not ruled out
+    pending = _rows(lambda key: "not run" if key.endswith("band_width") else
+                    ("inconclusive" if key == "late_vs_radius_latitude" else "supported"))
+    undecided = mv.closing({"y": {"rows": pending, "checks": all_checks}})
+    assert undecided["models"]["y"]["status"] == "undecided: studies not run yet"
+    assert "not decided yet" in mv.closing_text(undecided) and "late_vs_radius_latitude" in mv.closing_text(undecided)
+    # a protocol-independent row (the pooled plateau) decides both protocols
+    pooled = _rows(lambda key: "not run" if key.endswith("band_width") else
+                   ("inconclusive" if key == "plateau" else "supported"))
+    assert mv.closing({"z": {"rows": pooled, "checks": all_checks}})["models"]["z"]["status"] == "ruled out"
+    # the strongest reason is named: a contradicted row before an inconclusive one
+    mixed = _rows(lambda key: {"peak_vs_radius_latitude": "inconclusive", "late_vs_radius_latitude": "contradicted"}
+                  .get(key, "supported"))
+    reason = mv.reproduces(mixed, "latitude")["smaller_R_higher"]["failing"]
+    assert reason == ("late_vs_radius_latitude", "contradicted")
 
 
 def test_passes_checks_reads_the_papers_words():

@@ -168,7 +168,10 @@ def reproduces(rows: dict, protocol: str) -> dict:
     for claim, keys in CLAIMS.items():
         names = [k.format(p=protocol) for k in keys]
         verdicts = {n: rows.get(n, {}).get("verdict", "not run") for n in names}
-        failing = [(n, v) for n, v in verdicts.items() if v != "supported"]
+        # the strongest reason first: a contradicted row, then an undecided one, then one not run yet
+        failing = sorted(((n, v) for n, v in verdicts.items() if v != "supported"),
+                         key=lambda item: ("contradicted", "inconclusive", "not run").index(item[1])
+                         if item[1] in ("contradicted", "inconclusive", "not run") else 3)
         out[claim] = dict(holds=not failing, failing=failing[0] if failing else None)
     return out
 
@@ -186,19 +189,24 @@ def closing(columns: dict) -> dict:
         unknown_checks = [k for k, v in checks.items() if v is None]
         per_protocol = {p: reproduces(data["rows"], p) for p in PROTOCOLS}
         full = [p for p, claims in per_protocol.items() if all(c["holds"] for c in claims.values())]
+        reasons = []
+        for p, claims in per_protocol.items():
+            for claim, c in claims.items():
+                if not c["holds"]:
+                    reasons.append(dict(protocol=p, claim=claim, row=c["failing"][0], verdict=c["failing"][1]))
+        # a protocol is decided against the model when one of its claims has a run, unsupported row
+        open_protocols = [p for p in PROTOCOLS if p not in full
+                          and all(r["verdict"] == "not run" for r in reasons if r["protocol"] == p)]
         if full and not failed_checks and not unknown_checks:
             status = "reproduces the paper"
         elif full and failed_checks:
             status = "reproduces the claims but fails a check"
         elif full:
             status = "reproduces the claims; a check undecided"
+        elif open_protocols:
+            status = "undecided: studies not run yet"
         else:
             status = "ruled out"
-        reasons = []
-        for p, claims in per_protocol.items():
-            for claim, c in claims.items():
-                if not c["holds"]:
-                    reasons.append(dict(protocol=p, claim=claim, row=c["failing"][0], verdict=c["failing"][1]))
         verdict[column] = dict(status=status, protocols=full, failed_checks=failed_checks,
                                unknown_checks=unknown_checks, per_protocol=per_protocol, reasons=reasons)
     return dict(models=verdict, reproducing=[c for c, v in verdict.items() if v["status"] == "reproduces the paper"])
@@ -219,13 +227,16 @@ def closing_text(facts: dict) -> str:
         if column in facts["reproducing"]:
             continue
         name = "the correct model" if column == "none" else f"`{column}`"
+        name = name[0].upper() + name[1:]
+        order = ("contradicted", "inconclusive", "not run")
+        first = {}
+        for r in sorted(v["reasons"], key=lambda r: order.index(r["verdict"]) if r["verdict"] in order else 3):
+            first.setdefault(r["protocol"], r)
+        why = "; ".join(f"{p}: {CLAIM_TEXT[r['claim']]} is {r['verdict']} (row `{r['row']}`)" for p, r in first.items())
         if v["status"] == "ruled out":
-            first = {}
-            for r in v["reasons"]:
-                first.setdefault(r["protocol"], r)
-            why = "; ".join(f"{p}: {CLAIM_TEXT[r['claim']]} is {r['verdict']} (row `{r['row']}`)"
-                            for p, r in first.items())
-            sentences.append(f"{name[0].upper() + name[1:]} is ruled out by its claims ({why}).")
+            sentences.append(f"{name} is ruled out by its claims ({why}).")
+        elif v["status"] == "undecided: studies not run yet":
+            sentences.append(f"{name} is not decided yet ({why}).")
         else:
             checks = ", ".join(v["failed_checks"] or v["unknown_checks"])
             sentences.append(f"{name[0].upper() + name[1:]} {v['status']} ({', '.join(v['protocols'])}; {checks}).")
