@@ -90,7 +90,11 @@ def test_closing_names_the_model_that_reproduces_the_paper_and_why_the_others_ar
     # a protocol-independent row (the pooled plateau) decides both protocols
     pooled = _rows(lambda key: "not run" if key.endswith("band_width") else
                    ("inconclusive" if key == "plateau" else "supported"))
-    assert mv.closing({"z": {"rows": pooled, "checks": all_checks}})["models"]["z"]["status"] == "ruled out"
+    assert mv.closing({"z": {"rows": pooled, "checks": all_checks}})["models"]["z"]["status"] == \
+        "not shown to reproduce the paper"
+    pooled_against = _rows(lambda key: "not run" if key.endswith("band_width") else
+                           ("contradicted" if key == "plateau" else "supported"))
+    assert mv.closing({"z": {"rows": pooled_against, "checks": all_checks}})["models"]["z"]["status"] == "ruled out"
     # the strongest reason is named: a contradicted row before an inconclusive one
     mixed = _rows(lambda key: {"peak_vs_radius_latitude": "inconclusive", "late_vs_radius_latitude": "contradicted"}
                   .get(key, "supported"))

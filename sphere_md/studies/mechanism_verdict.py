@@ -194,20 +194,26 @@ def closing(columns: dict) -> dict:
             for claim, c in claims.items():
                 if not c["holds"]:
                     reasons.append(dict(protocol=p, claim=claim, row=c["failing"][0], verdict=c["failing"][1]))
-        # a protocol is decided against the model when one of its claims has a run, unsupported row
-        open_protocols = [p for p in PROTOCOLS if p not in full
-                          and all(r["verdict"] == "not run" for r in reasons if r["protocol"] == p)]
+        # per protocol: contradicted (a claim's row lies on the other side), undecided (an inconclusive row),
+        # or open (only rows not run yet)
+        outcome = {}
+        for p in PROTOCOLS:
+            found = {r["verdict"] for r in reasons if r["protocol"] == p}
+            outcome[p] = ("reproduces" if p in full else "contradicted" if "contradicted" in found
+                          else "undecided" if "inconclusive" in found else "open")
         if full and not failed_checks and not unknown_checks:
             status = "reproduces the paper"
         elif full and failed_checks:
             status = "reproduces the claims but fails a check"
         elif full:
             status = "reproduces the claims; a check undecided"
-        elif open_protocols:
+        elif all(o == "contradicted" for o in outcome.values()):
+            status = "ruled out"
+        elif any(o == "open" for o in outcome.values()):
             status = "undecided: studies not run yet"
         else:
-            status = "ruled out"
-        verdict[column] = dict(status=status, protocols=full, failed_checks=failed_checks,
+            status = "not shown to reproduce the paper"
+        verdict[column] = dict(status=status, protocols=full, outcome=outcome, failed_checks=failed_checks,
                                unknown_checks=unknown_checks, per_protocol=per_protocol, reasons=reasons)
     return dict(models=verdict, reproducing=[c for c, v in verdict.items() if v["status"] == "reproduces the paper"])
 
@@ -237,6 +243,8 @@ def closing_text(facts: dict) -> str:
             sentences.append(f"{name} is ruled out by its claims ({why}).")
         elif v["status"] == "undecided: studies not run yet":
             sentences.append(f"{name} is not decided yet ({why}).")
+        elif v["status"] == "not shown to reproduce the paper":
+            sentences.append(f"{name} is not shown to reproduce the paper ({why}).")
         else:
             checks = ", ".join(v["failed_checks"] or v["unknown_checks"])
             sentences.append(f"{name[0].upper() + name[1:]} {v['status']} ({', '.join(v['protocols'])}; {checks}).")
