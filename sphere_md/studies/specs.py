@@ -179,10 +179,12 @@ def variant_studies(grid, study: Study) -> list:
 
 
 def _mechanism_order(grid, main, gravity_off, ablations, ablations_off) -> list:
-    """The mechanism grid's order: the paper's own protocols first for every model (fixed-latitude radius and N
-    sweeps, gravity off), then their dt / 2 and Gear variants (the plateau-vs-dt row and the paper's fourth
+    """The mechanism grid's order: the paper's own protocols first for every model (the fixed-latitude radius
+    sweeps of all models, then their N sweeps, then gravity off), then their dt / 2 and Gear variants (the plateau-vs-dt row and the paper's fourth
     check, at a third of a sweep's cost each), then the fixed-band-width sweeps (the costliest)."""
-    first = [s for s in main + ablations if not s.name.startswith("radius_band_width")]
+    # every model's fixed-latitude sweep before any N sweep, so that a grid stopped early compares all models
+    first = ([s for s in main + ablations if s.name.startswith("radius_latitude")]
+             + [s for s in main + ablations if s.name.startswith("number")])
     later = [s for s in main + ablations if s.name.startswith("radius_band_width")]
     variants = [v for s in first for v in variant_studies(grid, s)]
     return first + gravity_off + ablations_off + variants + later
