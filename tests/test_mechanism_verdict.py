@@ -211,3 +211,28 @@ def test_late_drift_of_a_member():
     ramp = member_metrics(t, dict(series, kinetic_energy=10.0 - 0.05 * t))
     assert abs(plateau["late_drift"]) < 1e-3
     assert ramp["late_drift"] == pytest.approx(-0.05 * 37.5 / 10.0, rel=0.05)
+
+
+def test_the_mechanism_summary_is_written_from_metrics(tmp_path):
+    """docs/results/mechanism.md comes from metrics.json alone: the finished and missing studies, every model's
+    verdict per row, the checks per model and the closing paragraph; a changed verdict changes the text."""
+    import importlib.util
+    import os
+
+    path = os.path.join(os.path.dirname(__file__), "..", "experiments", "paper_mechanism.py")
+    spec = importlib.util.spec_from_file_location("paper_mechanism", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    rows = {"none": _rows(lambda key: "contradicted"), "radial-to-tangential": _rows(lambda key: "supported")}
+    passes = {"check_1": True, "check_2": True, "check_3": True, "check_4": None}
+    facts = mv.closing({c: {"rows": r, "checks": passes} for c, r in rows.items()})
+    models = {c: {"passes": passes, "checks": {}, "variants": {"plateau_vs_dt": {"verdict": "not run"}}}
+              for c in rows}
+    metrics = {"studies": {"radius_latitude": {"wall_time_s": 100.0}, "number": {"wall_time_s": 200.0}},
+               "rows": rows, "mechanism": {"models": models, "closing": facts, "closing_text": mv.closing_text(facts)}}
+    text = module.summary_text(metrics, ["radius_latitude", "number", "radius_band_width"])
+    assert "Studies finished: 2 of 3" in text and "`radius_band_width`" in text and "300 s" in text
+    assert "| KE grows (gravity off) | contradicted | supported |" in text
+    assert "a check undecided" in text
+    rows["none"]["mech_grows"]["verdict"] = "supported"
+    assert "| E_mech grows (gravity on) | supported | supported |" in module.summary_text(metrics, ["number"])
