@@ -72,8 +72,9 @@ def summary_text(metrics: dict, planned: list) -> str:
         "",
         f"Studies finished: {len(done)} of {len(planned)} planned; simulation wall time of those {wall:.0f} s "
         f"({wall / 3600:.2f} h, 2-core machine, float32)."
-        + (" Not yet run (the grid continues with the same command): " + ", ".join(f"`{m}`" for m in missing) + "."
-           if missing else ""),
+        + (" Not yet run (the grid continues with the same command; from a fresh checkout, `cp -r "
+           "docs/results/mechanism DIR` first: a finished table is reused by its signature): "
+           + ", ".join(f"`{m}`" for m in missing) + "." if missing else ""),
         "",
         "## Claim by claim (verdicts; the estimates are in REPORT.md)",
         "",
