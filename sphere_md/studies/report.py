@@ -173,7 +173,7 @@ def _mechanism(m: dict) -> list:
              "Per model: the paper's check 1 (disks that never meet rest on the bottom parallel) and check 2 (the "
              "equal-speed head-on pair's KE falls to zero: each meeting's KE ratio against e^2 and below 1), check 3 "
              "(the plane's KE tends to zero: it holds for every model by construction, since on the strip every "
-             "ablation is the correct model; the correct model's check is the table above), the "
+             "ablation is the correct model; the correct model's is in the checks section below), the "
              "Fig. 4 unequal-speed collision ((KE_after - KE_cm) / KE_rel against e^2), the energy audit KE + PE + W "
              "- E_inj (max change / (max KE + W + |E_inj|) at the two dt, and how much it falls), the switch-on "
              "(the ablation turned on in the correct model's settled states: the rise of KE - KE_rot per disk), "
