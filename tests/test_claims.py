@@ -284,3 +284,33 @@ def test_member_metrics_windows():
     assert abs(m["t_settle"][0] - expected_ts) <= T[1] - T[0]
     assert m["c_exponential"][0] == pytest.approx(0.5, rel=1e-3)
     assert m["ke_late"][0] == pytest.approx(0.5, rel=1e-3)
+
+
+def test_a_sweep_stopped_early_by_its_guards_pads_the_table():
+    """A part whose members all hit a guard ends early (a prefix of the time axis): its members are padded with
+    NaN and keep their status; a part on another time axis is refused."""
+    from sphere_md.ensembles import sweep
+    from sphere_md.params import Params
+    from sphere_md.studies.claims import member_table
+
+    long = sweep(Params(), [5.0], [6], replicas=1, steps=200, dt=2e-3, record_every=50)
+    short = sweep(Params(), [5.0], [8], replicas=1, steps=100, dt=2e-3, record_every=50)
+    table = member_table([long, short], value_dim="n", study="padded", split=False)
+    assert table.sizes["time"] == long.sizes["time"]
+    assert np.all(np.isnan(table.kinetic_energy.values[1, short.sizes["time"]:]))
+    np.testing.assert_allclose(table.kinetic_energy.values[1, :short.sizes["time"]],
+                               short.kinetic_energy.values[0, 0, 0], rtol=1e-6)
+    other = sweep(Params(), [5.0], [8], replicas=1, steps=100, dt=1e-3, record_every=50)
+    with pytest.raises(ValueError, match="different time axes"):
+        member_table([long, other], value_dim="n", study="refused", split=False)
+
+
+def test_a_part_stopped_by_guards_is_a_finished_result():
+    """The runner keeps a raw part whose members a guard stopped (running it again would stop them again) and
+    reruns only a part that did not reach its end."""
+    from sphere_md.studies.runner import _finished
+
+    assert _finished(xr.Dataset(attrs={"status": "complete"}))
+    assert _finished(xr.Dataset(attrs={"status": "failed: 1 of 6 members stopped by a guard"}))
+    assert not _finished(xr.Dataset(attrs={"status": "running"}))
+    assert not _finished(xr.Dataset(attrs={"status": "interrupted"}))

@@ -120,23 +120,26 @@ def _sweep_members(ds: xr.Dataset, value_dim: str, gravity: float, split: bool):
 
 
 def member_table(parts, *, value_dim: str, study: str, attrs: dict | None = None, split: bool = True) -> xr.Dataset:
-    """The per-replica table of one study from its sweep Datasets (``parts``, all on one time axis).
+    """The per-replica table of one study from its sweep Datasets (``parts``, on one time axis, or a prefix of it
+    for a sweep stopped early because every member hit a guard).
 
     ``value_dim`` is "radius" or "n": the value each member stands for in the study's trend.  The split is
     computed only where the sweeps recorded velocities (``trajectory=True``) and ``split`` is set; elsewhere
     free / interacting / n_free are NaN.
     """
     rows, columns = [], {name: [] for name in TABLE_SERIES}
-    time = None
+    # A sweep whose members all stopped at a guard ends early: its time axis is then a prefix of the others',
+    # and its members' series are padded with NaN (their status says why; the verdicts leave them out).
+    time = max((ds.time.values for ds in parts), key=len)
     for ds in parts:
-        time = ds.time.values if time is None else time
-        if ds.sizes["time"] != len(time) or not np.allclose(ds.time.values, time):
+        length = ds.sizes["time"]
+        if length > len(time) or not np.allclose(ds.time.values, time[:length]):
             raise ValueError(f"study {study}: its parts have different time axes")
         gravity = float(ds.attrs.get("gravity", 1.0))
         for ident, series in _sweep_members(ds, value_dim, gravity, split):
             rows.append(ident)
             for name in TABLE_SERIES:
-                columns[name].append(series[name])
+                columns[name].append(np.concatenate([series[name], np.full(len(time) - length, np.nan)]))
     data = {name: (("member", "time"), np.asarray(columns[name], np.float64)) for name in TABLE_SERIES}
     for key in ("value", "radius", "n_disks", "replica", "seed"):
         data[key] = ("member", np.asarray([r[key] for r in rows]))

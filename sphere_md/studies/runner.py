@@ -101,6 +101,13 @@ def _run_part_subprocess(part: specs.Part, path: str, sig: str) -> xr.Dataset:
     return open_sphere_md(path)
 
 
+def _finished(ds: xr.Dataset) -> bool:
+    """A raw part that ran to its end: complete, or failed (some members stopped by a guard: a result, kept with
+    their status; running it again would stop them again)."""
+    status = str(ds.attrs.get("status", ""))
+    return status == "complete" or status.startswith("failed")
+
+
 def run_study(grid, study: specs.Study, out_dir: str, log=None, isolate: bool = False) -> xr.Dataset:
     """The study's table, from the folder if it is there (same signature), else by running its parts (each in
     its own process with ``isolate``; float64 parts always)."""
@@ -119,7 +126,7 @@ def run_study(grid, study: specs.Study, out_dir: str, log=None, isolate: bool = 
         path = os.path.join(raw_dir, f"{study.name}__{k}.nc")
         part_sig = signature(grid, study, part)
         existing = _check_signature(path, part_sig)
-        if existing is not None and existing.attrs.get("status") == "complete":
+        if existing is not None and _finished(existing):
             parts.append(existing)
             continue
         if log:

@@ -180,8 +180,9 @@ def variant_studies(grid, study: Study) -> list:
 
 def _mechanism_order(grid, main, gravity_off, ablations, ablations_off) -> list:
     """The mechanism grid's order: the paper's own protocols first for every model (the fixed-latitude radius
-    sweeps of all models, then their N sweeps, then gravity off), then their dt / 2 and Gear variants (the plateau-vs-dt row and the paper's fourth
-    check, at a third of a sweep's cost each), then the fixed-band-width sweeps (the costliest)."""
+    sweeps of all models, then their N sweeps, then gravity off), then their dt / 2 and Gear variants (the
+    plateau-vs-dt row and the paper's fourth check, at a third of a sweep's cost each), then the fixed-band-width
+    sweeps (the costliest)."""
     # every model's fixed-latitude sweep before any N sweep, so that a grid stopped early compares all models
     first = ([s for s in main + ablations if s.name.startswith("radius_latitude")]
              + [s for s in main + ablations if s.name.startswith("number")])
