@@ -200,19 +200,23 @@ def _model_checks(checks: dict, column: str) -> dict:
     return out
 
 
-def evaluate_mechanism(metrics: dict, rows: dict, checks: dict, columns: list) -> dict:
-    """The mechanism grid's section: per model the dt / 2 and Gear comparisons, its checks, and the closing
-    paragraph's facts (:mod:`sphere_md.studies.mechanism_verdict`)."""
+def evaluate_mechanism(metrics: dict, rows: dict, checks: dict, columns: list, study_columns: dict | None = None) -> dict:
+    """The mechanism grid's section: per model the dt / 2 and Gear comparisons, its checks, how many of its
+    members a guard stopped, and the closing paragraph's facts (:mod:`sphere_md.studies.mechanism_verdict`).
+    ``study_columns``: the model of each study (its table's ``column``)."""
     from sphere_md.studies import mechanism_verdict as mv
 
+    study_columns = study_columns or {}
     per_model, closing_input = {}, {}
     for column in columns:
+        own = [name for name, c in study_columns.items() if c == column and name in metrics]
+        stopped = (int(sum((~metrics[n]["ok"]).sum() for n in own)), int(sum(metrics[n]["ok"].size for n in own)))
         variants = mv.variant_rows(metrics, column)
         model_checks = _model_checks(checks, column)
         passes = mv.passes_checks(dict(model_checks, verlet_vs_gear=variants["verlet_vs_gear"]["verdict"]))
         per_model[column] = dict(variants=variants, checks=model_checks, passes=passes,
-                                 stationarity=mv.stationarity_row(metrics, column))
-        closing_input[column] = dict(rows=rows[column], checks=passes)
+                                 stationarity=mv.stationarity_row(metrics, column), stopped_members=stopped)
+        closing_input[column] = dict(rows=rows[column], checks=passes, stopped=stopped)
     facts = mv.closing(closing_input)
     return dict(models=per_model, closing=facts, closing_text=mv.closing_text(facts))
 
@@ -253,7 +257,9 @@ def evaluate(tables: dict, checks: dict) -> dict:
             peak_vs_n_per_disk=judge.trend_row(metrics[n_name], rows_by_key["peak_vs_n_per_disk"]),
             radius_summary=_summary(metrics[r_name]), number_summary=_summary(metrics[n_name]))
     decided = sum(1 for c in rows.values() for r in c.values() if r.get("verdict") in ("supported", "contradicted"))
-    mechanism = evaluate_mechanism(metrics, rows, checks, columns) if grid.get("variant_replicas") else None
+    study_columns = {name: str(table.attrs.get("column", "none")) for name, table in tables.items()}
+    mechanism = (evaluate_mechanism(metrics, rows, checks, columns, study_columns) if grid.get("variant_replicas")
+                 else None)
     return {
         "mechanism": mechanism,
         "grid": grid,

@@ -214,6 +214,7 @@ def closing(columns: dict) -> dict:
         else:
             status = "not shown to reproduce the paper"
         verdict[column] = dict(status=status, protocols=full, outcome=outcome, failed_checks=failed_checks,
+                               stopped=list(data.get("stopped", (0, 0))),
                                unknown_checks=unknown_checks, per_protocol=per_protocol, reasons=reasons)
     return dict(models=verdict, reproducing=[c for c, v in verdict.items() if v["status"] == "reproduces the paper"])
 
@@ -239,13 +240,16 @@ def closing_text(facts: dict) -> str:
         for r in sorted(v["reasons"], key=lambda r: order.index(r["verdict"]) if r["verdict"] in order else 3):
             first.setdefault(r["protocol"], r)
         why = "; ".join(f"{p}: {CLAIM_TEXT[r['claim']]} is {r['verdict']} (row `{r['row']}`)" for p, r in first.items())
+        stopped, members = v.get("stopped", (0, 0))
+        unstable = (f" {stopped} of its {members} members were stopped by a guard (the run went unstable)."
+                    if stopped else "")
         if v["status"] == "ruled out":
-            sentences.append(f"{name} is ruled out by its claims ({why}).")
+            sentences.append(f"{name} is ruled out by its claims ({why}).{unstable}")
         elif v["status"] == "undecided: studies not run yet":
-            sentences.append(f"{name} is not decided yet ({why}).")
+            sentences.append(f"{name} is not decided yet ({why}).{unstable}")
         elif v["status"] == "not shown to reproduce the paper":
-            sentences.append(f"{name} is not shown to reproduce the paper ({why}).")
+            sentences.append(f"{name} is not shown to reproduce the paper ({why}).{unstable}")
         else:
             checks = ", ".join(v["failed_checks"] or v["unknown_checks"])
-            sentences.append(f"{name[0].upper() + name[1:]} {v['status']} ({', '.join(v['protocols'])}; {checks}).")
+            sentences.append(f"{name} {v['status']} ({', '.join(v['protocols'])}; {checks}).{unstable}")
     return " ".join(sentences)
