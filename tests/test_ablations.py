@@ -122,8 +122,9 @@ def _audit(params, integrator, dt, n=24, duration=2.0):
     return np.max(np.abs(audit - audit[0])), scale, s["ablation_energy"]
 
 
-CASES = [(a, "verlet") for a in ABLATIONS] + [(a, "gear") for a in ("no-connection", "radial-to-tangential",
-                                                                     "coordinate-normal")]
+# Gear: the two ablations with a Gear-specific term (the no-connection power, the chord thrust); its pair-law
+# ablations go through the same forces as Verlet's.
+CASES = [(a, "verlet") for a in ABLATIONS] + [(a, "gear") for a in ("no-connection", "radial-to-tangential")]
 
 
 @pytest.mark.parametrize("ablation,integrator", CASES)
@@ -146,9 +147,9 @@ def test_energy_audit_closes_with_the_injected_energy(ablation, integrator):
 
 def test_every_per_end_ablation_runs_on_the_neighbor_list_like_all_pairs():
     """The same run (60 disks, float64) with the all-pairs loop and with the neighbor list gives the same series,
-    ablation energy included, for the ablations evaluated from each end (one of each pair law: the chord family's,
-    the frame difference's, the coordinate-normal family's, whose overlap test needs the list's wider reach)."""
-    for ablation in ("frame-difference", "radial-to-tangential", "coordinate-normal-transported"):
+    ablation energy included: the chord family, and the coordinate-normal family, whose overlap test needs the
+    list's wider reach (every per-end law's pair loop is compared with all pairs in tests/test_neighbors.py)."""
+    for ablation in ("radial-to-tangential", "coordinate-normal-transported"):
         params = Params(radius=5.0, ablation=ablation)
         state = random_state(params, 60, seed=2, dtype=np.float64)
         runs = [simulate(params, state, steps=400, dt=1e-3, record_every=100, pairs=pairs).series
