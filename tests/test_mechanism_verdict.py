@@ -75,8 +75,9 @@ def test_closing_names_the_model_that_reproduces_the_paper_and_why_the_others_ar
     assert facts["models"]["norm-kept-projection"]["status"] == "reproduces the claims but fails a check"
     text = mv.closing_text(facts)
     assert "**radial-to-tangential**" in text and "mech_grows" in text and "check_4" in text
-    unstable = mv.closing({"x": {"rows": correct, "checks": all_checks, "stopped": (6, 24)}})
+    unstable = mv.closing({"x": {"rows": correct, "checks": all_checks, "stopped": (6, 24), "trending": (3, 8)}})
     assert "6 of its 24 members were stopped by a guard" in mv.closing_text(unstable)
+    assert "still trends at the end of the horizon at 3 of its 8 sweep values" in mv.closing_text(unstable)
     nobody = mv.closing({"none": {"rows": correct, "checks": all_checks}})
     assert nobody["reproducing"] == [] and mv.closing_text(nobody).startswith("No model")
     # a protocol-specific row decides per protocol

@@ -214,9 +214,12 @@ def evaluate_mechanism(metrics: dict, rows: dict, checks: dict, columns: list, s
         variants = mv.variant_rows(metrics, column)
         model_checks = _model_checks(checks, column)
         passes = mv.passes_checks(dict(model_checks, verlet_vs_gear=variants["verlet_vs_gear"]["verdict"]))
-        per_model[column] = dict(variants=variants, checks=model_checks, passes=passes,
-                                 stationarity=mv.stationarity_row(metrics, column), stopped_members=stopped)
-        closing_input[column] = dict(rows=rows[column], checks=passes, stopped=stopped)
+        stationarity = mv.stationarity_row(metrics, column)
+        per_model[column] = dict(variants=variants, checks=model_checks, passes=passes, stationarity=stationarity,
+                                 stopped_members=stopped)
+        values = [p["verdict"] for per_value in stationarity["per_base"].values() for p in per_value]
+        closing_input[column] = dict(rows=rows[column], checks=passes, stopped=stopped,
+                                     trending=(values.count("trending"), len(values)))
     facts = mv.closing(closing_input)
     return dict(models=per_model, closing=facts, closing_text=mv.closing_text(facts))
 

@@ -214,7 +214,7 @@ def closing(columns: dict) -> dict:
         else:
             status = "not shown to reproduce the paper"
         verdict[column] = dict(status=status, protocols=full, outcome=outcome, failed_checks=failed_checks,
-                               stopped=list(data.get("stopped", (0, 0))),
+                               stopped=list(data.get("stopped", (0, 0))), trending=list(data.get("trending", (0, 0))),
                                unknown_checks=unknown_checks, per_protocol=per_protocol, reasons=reasons)
     return dict(models=verdict, reproducing=[c for c, v in verdict.items() if v["status"] == "reproduces the paper"])
 
@@ -243,6 +243,10 @@ def closing_text(facts: dict) -> str:
         stopped, members = v.get("stopped", (0, 0))
         unstable = (f" {stopped} of its {members} members were stopped by a guard (the run went unstable)."
                     if stopped else "")
+        trending, values = v.get("trending", (0, 0))
+        if trending:
+            unstable += (f" Its KE still trends at the end of the horizon at {trending} of its {values} sweep values "
+                         "(block means of the second half).")
         if v["status"] == "ruled out":
             sentences.append(f"{name} is ruled out by its claims ({why}).{unstable}")
         elif v["status"] == "undecided: studies not run yet":
