@@ -38,7 +38,12 @@ def publish(out_dir: str, results: str = RESULTS, summary: str = SUMMARY, grid_n
     from sphere_md.studies import plan, specs
     from sphere_md.studies.report import report_from_dir
 
+    from sphere_md.studies.evaluate import load_folder
+    from sphere_md.studies.reproduce import mechanism_figure
+
     report_from_dir(out_dir)
+    # the figure of KE(t) of every model at the smallest and largest R and N, from the tables there so far
+    mechanism_figure(out_dir, load_folder(out_dir)[0], plan.GRIDS[grid_name])
     os.makedirs(results, exist_ok=True)
     for pattern in PUBLISHED:
         for path in glob.glob(os.path.join(out_dir, pattern)):
