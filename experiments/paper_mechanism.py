@@ -36,9 +36,8 @@ PUBLISHED = ("table_*.nc", "check_*.nc", "fig4_collision*.nc", "audit__*.nc", "s
 def publish(out_dir: str, results: str = RESULTS, summary: str = SUMMARY, grid_name: str = "mechanism") -> str:
     """Judge ``out_dir`` (whatever it holds), copy its published files into ``results`` and write ``summary``."""
     from sphere_md.studies import plan, specs
-    from sphere_md.studies.report import report_from_dir
-
     from sphere_md.studies.evaluate import load_folder
+    from sphere_md.studies.report import report_from_dir
     from sphere_md.studies.reproduce import mechanism_figure
 
     report_from_dir(out_dir)
