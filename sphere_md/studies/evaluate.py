@@ -172,8 +172,9 @@ def evaluate_checks(checks: dict) -> dict:
         out["collision"] = dict(dt=listed("dt"), relative_ratio=listed("relative_ratio"),
                                 ratio_error=listed("ratio_error"), e_squared=float(ds.attrs["e_squared"]),
                                 tolerance=plan.COLLISION_TOLERANCE, gained=gained, sphere_minus_strip=strip,
-                                gain_over_correct=float((ds.relative_ratio.values[fine] - ds.attrs["e_squared"])
-                                                        * ds.attrs["kinetic_energy_rel"]),
+                                gain_over_correct=(float((ds.relative_ratio.values[fine] - ds.attrs["e_squared"])
+                                                         * ds.attrs["kinetic_energy_rel"])
+                                                   if "kinetic_energy_rel" in ds.attrs else None),
                                 angular_momentum_change=float(np.max(ds.angular_momentum_change.values)),
                                 max_theta_deviation=float(np.max(ds.max_theta_deviation.values)), verdict=verdict)
     return out
