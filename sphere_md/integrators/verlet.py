@@ -24,7 +24,7 @@ injected energy.  The chord family (``radial-to-tangential``, ``norm-kept-projec
 in each half kick with the radial load of the force evaluation that kick uses
 (:func:`sphere_md.ablations.chord_kick`; the KE it adds is injected energy): after the first half kick, and
 before the second (its mirror image, so that the splitting is symmetric and the audit second order: measured
-residual ratio 4.06 when dt halves, against 2.67 with the rewrite after both kicks); v_pred gets the same
+residual ratio 4.06 when dt halves, docs/results/mechanism/audit__radial-to-tangential.nc); v_pred gets the same
 rewrite with the old load.  An ablation's extra force power is integrated with the dissipation's trapezoid.
 """
 
