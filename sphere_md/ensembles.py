@@ -39,7 +39,15 @@ import xarray as xr
 
 from sphere_md import checkpoint as ckpt
 from sphere_md import neighbors as nl
-from sphere_md.initial import MAX_AREA_FRACTION, area_fraction, pad_state, random_state
+from sphere_md import records
+from sphere_md.initial import (
+    MAX_AREA_FRACTION,
+    area_fraction,
+    bidisperse_diameters,
+    bidisperse_diameters_for,
+    pad_state,
+    random_state,
+)
 from sphere_md.integrators import get_integrator
 from sphere_md.io import FORMAT_NAME, SERIES_ATTRS, attr_value, library_versions, params_attrs
 from sphere_md.params import LEAF_NAMES, Params
@@ -49,6 +57,7 @@ from sphere_md.simulation import (
     SERIES,
     TRAJECTORY_SERIES,
     attach_neighbors,
+    checkpoint_template,
     choose_chunk,
     initial_carry,
     observe,
@@ -56,6 +65,7 @@ from sphere_md.simulation import (
     regrow_neighbors,
     resolve_pairs,
     scan_records,
+    spring_slots_of,
     without_neighbors,
 )
 from sphere_md.space import to_embedded
@@ -77,13 +87,16 @@ _STATE_FIELDS = ("theta", "phi", "v_theta", "v_phi", "active", "diameter", "mass
 
 
 # ----------------------------------------------------------------------------------------------- the program
-def _members_scan(carry, params, dt, t_start, *, integrator, n_records, record_every, trajectory, guards):
-    """scan_records vmapped over the leading member axis of ``carry`` and of every Params leaf."""
+def _members_scan(carry, params, dt, t_start, stop_step=None, *, integrator, n_records, record_every, trajectory,
+                  guards):
+    """scan_records vmapped over the leading member axis of ``carry`` and of every Params leaf (``stop_step``:
+    the run's last step, shared by the members)."""
     TRACE_COUNTS["advance_members"] += 1
 
     def one(c, p):
         return scan_records(c, p, dt, t_start, integrator=integrator, n_records=n_records,
-                            record_every=record_every, trajectory=trajectory, guards=guards, axis_name=VMAP_AXIS)
+                            record_every=record_every, trajectory=trajectory, guards=guards, axis_name=VMAP_AXIS,
+                            stop_step=stop_step)
 
     return jax.vmap(one, axis_name=VMAP_AXIS)(carry, params)
 
@@ -188,9 +201,11 @@ def member_params(params: Params, radii, band_width=None) -> list[Params]:
 
 
 def check_grid(params: Params, radii, ns, *, dt=None, band_width=None, force=False,
-               max_area_fraction=MAX_AREA_FRACTION):
+               max_area_fraction=MAX_AREA_FRACTION, bidisperse=None):
     """Validity (and, unless forced, accuracy) of every radius of a sweep, and that every n fits every radius.
 
+    ``bidisperse`` (D1, D2, FRAC): the dt check takes the lightest disk present (m = d^2) and the area fraction
+    the n disks' sizes (their counts, hence their area, do not depend on the seed).
     Raises InputError naming the offending radius or n and what would fit.
     """
     if band_width is not None:
@@ -201,12 +216,19 @@ def check_grid(params: Params, radii, ns, *, dt=None, band_width=None, force=Fal
             validate_params(p)
         except InputError as exc:
             raise InputError(f"radius {radius:g}: {exc}") from None
+    def sizes(n):
+        if bidisperse is None:
+            return 1.0
+        return bidisperse_diameters(n, *bidisperse, np.random.default_rng(0))   # only the counts matter here
+
     if dt is not None:
-        check_time_step(per_radius[0], dt, force)  # the contact time does not depend on the geometry
+        # the contact time does not depend on the geometry, only on the lightest disk
+        mass = None if bidisperse is None else np.concatenate([np.asarray(sizes(n)) ** 2 for n in ns])
+        check_time_step(per_radius[0], dt, force, mass=mass)
     limit = 0.9 if force else max_area_fraction
     for radius, p in zip(radii, per_radius, strict=True):
         for n in ns:
-            fraction = area_fraction(p, n)
+            fraction = area_fraction(p, n, sizes(n))
             if fraction > limit:
                 fit = int(limit / fraction * n)
                 raise InputError(f"n = {n} disks do not fit radius {radius:g}: they fill {fraction:.3f} of the "
@@ -219,13 +241,15 @@ def check_grid(params: Params, radii, ns, *, dt=None, band_width=None, force=Fal
 
 def initial_states(params: Params, radii, ns, replicas: int, *, seed: int = 0, speed: float = 1.0,
                    zero_momentum: bool = False, band_width=None, dtype=None,
-                   max_area_fraction: float = MAX_AREA_FRACTION):
+                   max_area_fraction: float = MAX_AREA_FRACTION, bidisperse=None):
     """Batched Params (leaves of shape (M,)) and batched State ((M, N_max)) of every member of a sweep.
 
     Members are ordered (radius, n, replica) row-major, M = len(radii) * len(ns) * replicas.  Replica r is
     ``random_state(params_at_radius, n, seed=seed + r, speed=speed, zero_momentum=zero_momentum)`` (drawn at
     its own n), then padded to N_max = max(ns) with inactive slots: bitwise what ``sphere-md run --seed
-    seed+r`` with that radius and n draws.
+    seed+r`` with that radius and n draws.  ``bidisperse`` (D1, D2, FRAC): each member's diameters are those of
+    ``sphere-md run --bidisperse D1:D2:FRAC --seed seed+r`` (:func:`sphere_md.initial.bidisperse_diameters_for`),
+    masses d_i^2, so the sizes differ between replicas as between single runs.
     """
     dtype = dtype or jnp.zeros(()).dtype
     n_max = max(ns)
@@ -234,8 +258,9 @@ def initial_states(params: Params, radii, ns, replicas: int, *, seed: int = 0, s
     for p in per_radius:
         for n in ns:
             for r in range(replicas):
+                diameter = 1.0 if bidisperse is None else bidisperse_diameters_for(bidisperse, n, seed + r)
                 state = random_state(p, n, seed=seed + r, speed=speed, zero_momentum=zero_momentum, dtype=dtype,
-                                     max_area_fraction=max_area_fraction)
+                                     max_area_fraction=max_area_fraction, diameter=diameter)
                 states.append(jax.device_get(pad_state(state, n_max)))
                 for name in LEAF_NAMES:
                     leaves[name].append(float(getattr(p, name)))
@@ -307,22 +332,24 @@ def simulate_members(params: Params, states: State | None, *, steps: int, dt: fl
     neighbor list the capacities are shared by the members, they rebuild together, and an overflow of any
     member redoes the chunk for all.
     """
-    if steps % record_every:
-        raise ValueError(f"steps ({steps}) must be a multiple of record_every ({record_every})")
+    if steps < 0 or record_every < 1:
+        raise ValueError(f"steps ({steps}) must be >= 0 and record_every ({record_every}) >= 1")
     if dtype is None:
         dtype = np.dtype(states.theta.dtype) if states is not None else jnp.zeros(()).dtype
     params = params.astype(dtype)
-    n_records = steps // record_every
+    n_records = records.n_records(steps, record_every)
+    all_steps = np.concatenate([[0], records.record_steps(steps, record_every)])
     sharding, n_devices = member_sharding() if shard else (None, 1)
     n_members = int(np.shape(params.radius)[0])
     n_padded = -(-n_members // n_devices) * n_devices
     dev_params = _to_devices(_pad_members(params, n_padded), sharding)
     dt_arr, t0_arr = jnp.asarray(dt, dtype), jnp.asarray(t0, dtype)
-    series_names = list(SERIES) + ["max_pair_power"] + (list(TRAJECTORY_SERIES) if trajectory else [])
+    series_names = (list(SERIES) + ["max_pair_power"] + (["kinetic_energy_spin"] if params.spin else [])
+                    + (list(TRAJECTORY_SERIES) if trajectory else []))
     # disk slots per member: (M, N) state fields, or the (M, N, ...) leaves of the integrator carry
     leaf = states.theta[0] if carry is None else jax.tree_util.tree_leaves(carry.integrator)[0][0]
     n_slots = int(np.shape(leaf)[0])
-    mode = resolve_pairs(pairs, n_slots)
+    mode = resolve_pairs(pairs, n_slots, params.spin)
 
     def place(tree):
         return tree if sharding is None else _to_devices(jax.device_get(tree), sharding)
@@ -352,24 +379,26 @@ def simulate_members(params: Params, states: State | None, *, steps: int, dt: fl
     def result(c, with_carry):
         fault = fault_table(c)
         joined = {k: np.concatenate(v, axis=0 if k == "time" else 1) for k, v in series.items()}
-        joined = _mask_faulted(joined, fault, np.arange(len(joined["time"])) * record_every)
+        joined = _mask_faulted(joined, fault, all_steps[:len(joined["time"])])
         final = _to_host(_final_members(c, dev_params, integrator), n_members)
         host_carry = _to_host(without_neighbors(c), n_members) if with_carry else None
-        return MembersResult(joined, final, host_carry, fault, done_records * record_every, n_devices)
+        return MembersResult(joined, final, host_carry, fault, int(all_steps[done_records]), n_devices)
 
     options = dict(integrator=integrator, n_records=chunk, record_every=record_every, trajectory=trajectory,
                    guards=guards)
+    # traced: every run length shares one program; the last record closes at the last step (sphere_md.records)
+    stop_step = jnp.asarray(steps)
     while done_records < n_records:
         before = dev_carry
-        dev_carry, records = advance_members(before, dev_params, dt_arr, t0_arr, **options)
+        dev_carry, recorded = advance_members(before, dev_params, dt_arr, t0_arr, stop_step, **options)
         while overflowed(dev_carry):
             # Redo the chunk, every member, from its start with a larger shared list: no contact is dropped.
             before = place(regrow_neighbors(before, dev_carry, dev_params, integrator, batched=True))
-            dev_carry, records = advance_members(before, dev_params, dt_arr, t0_arr, **options)
-        records = _to_host(records, n_members)
-        steps_of_records = (done_records + 1 + np.arange(chunk)) * record_every
+            dev_carry, recorded = advance_members(before, dev_params, dt_arr, t0_arr, stop_step, **options)
+        recorded = _to_host(recorded, n_members)
+        steps_of_records = all_steps[done_records + 1:done_records + 1 + chunk]
         for k in series_names:
-            series[k].append(np.asarray(records[k]))
+            series[k].append(np.asarray(recorded[k]))
         series["time"].append(t0 + steps_of_records * dt)
         done_records += chunk
         if np.all(fault_table(dev_carry)[:, 0] > 0):
@@ -398,12 +427,16 @@ def members_dataset(result: MembersResult, *, params: Params, radii, ns, replica
     for name in SERIES:
         data[name] = (MEMBER_DIMS + ("time",), _member_reshape(series[name], grid))
     data["max_pair_dissipative_power"] = (MEMBER_DIMS + ("time",), _member_reshape(series["max_pair_power"], grid))
+    if "kinetic_energy_spin" in series:   # spin: sum I omega^2 / 2 (total_energy includes it)
+        data["kinetic_energy_spin"] = (MEMBER_DIMS + ("time",), _member_reshape(series["kinetic_energy_spin"], grid))
     if "trajectory_theta" in series:
         for name in TRAJECTORY_SERIES:
             data[name] = (MEMBER_DIMS + ("time", "particle"), _member_reshape(series[name], grid))
     final = result.final_state
     for name in ("theta", "phi", "v_theta", "v_phi", "diameter", "mass"):
         data[name] = (MEMBER_DIMS + ("particle",), _member_reshape(np.asarray(getattr(final, name)), grid))
+    if getattr(final, "omega", None) is not None:
+        data["omega"] = (MEMBER_DIMS + ("particle",), _member_reshape(np.asarray(final.omega), grid))
     n_max = max(ns)
     data["active"] = (("n", "particle"), (np.arange(n_max)[None, :] < np.asarray(ns)[:, None]).astype(np.int8))
     data["member_seed"] = (("replica",), int(attrs.get("seed", 0)) + np.arange(replicas, dtype=np.int64))
@@ -425,6 +458,10 @@ def members_dataset(result: MembersResult, *, params: Params, radii, ns, replica
             ds[name].attrs.update(units=units, long_name=long_name)
     for name, units in (("theta", "rad"), ("phi", "rad"), ("v_theta", "sqrt(g d)"), ("v_phi", "sqrt(g d)")):
         ds[name].attrs["units"] = units
+    if "omega" in ds:
+        ds["omega"].attrs.update(units="sqrt(g / d)", long_name="disk spin about the normal")
+    if "kinetic_energy_spin" in ds:
+        ds["kinetic_energy_spin"].attrs.update(units="m g d", long_name="spin kinetic energy sum I omega^2 / 2")
     ds.time.attrs["units"] = "sqrt(d / g)"
     ds.radius.attrs.update(units="d", long_name="sphere radius R")
     ds["active"].attrs["long_name"] = "1 for a real disk, 0 for a padding slot (per n)"
@@ -464,7 +501,8 @@ def sweep(params: Params, radii: Sequence[float], ns: Sequence[int], replicas: i
           speed: float = 1.0, zero_momentum: bool = False, band_width: float | None = None,
           trajectory: bool = False, guards: bool = True, chunk_steps: int = 20000, force: bool = False,
           dtype=None, shard: bool = True, callback: Callable[[xr.Dataset], object] | None = None,
-          resume: xr.Dataset | None = None, attrs: dict | None = None, pairs: str = "auto") -> xr.Dataset:
+          resume: xr.Dataset | None = None, attrs: dict | None = None, pairs: str = "auto",
+          bidisperse=None) -> xr.Dataset:
     """Simulate every (radius, n, replica) member of a grid as one vmapped program; return the Dataset.
 
     params        the model (its radius is replaced per member, and its latitude when ``band_width`` is given)
@@ -480,7 +518,12 @@ def sweep(params: Params, radii: Sequence[float], ns: Sequence[int], replicas: i
     dtype         float dtype (default float64 with jax x64 enabled, else float32)
     shard         shard the member axis over all devices when there are several
     pairs         "auto", "all" or "neighbor": the contact pair loop, as for :func:`sphere_md.simulation.simulate`
-                  (the choice made is the file attribute ``pairs``)
+                  (the choice made is the file attribute ``pairs``; the neighbor list always with spin)
+    bidisperse    (D1, D2, FRAC) or None: each member's diameters as ``sphere-md run --bidisperse`` draws them
+                  for its seed (:func:`initial_states`); the file attribute ``bidisperse`` is "D1:D2:FRAC"
+    With ``params.spin`` (Params(spin=True, k_t=..., wall_friction=...)) every member carries its spins and its
+    own tangential springs (the spring history lives on the shared list's pairs, remapped per member); the
+    file then has ``kinetic_energy_spin`` over (radius, n, replica, time) and the final ``omega``.
     callback      called after every chunk but the last with the partial Dataset (status "running",
                   exact checkpoint included): write it to keep a resumable file
     resume        such a partial Dataset (e.g. read back from a file): continue it; all other arguments
@@ -497,15 +540,19 @@ def sweep(params: Params, radii: Sequence[float], ns: Sequence[int], replicas: i
     steps, dt, record_every = validate_run_options(steps, dt, record_every, None, speed)
     get_integrator(integrator)
     chunk_steps = check_int("chunk_steps", chunk_steps, 1)
-    check_grid(params, radii, ns, dt=dt, band_width=band_width, force=force)
-    mode = resolve_pairs(pairs, max(ns))
+    if bidisperse is not None:
+        bidisperse = tuple(float(v) for v in bidisperse)
+    check_grid(params, radii, ns, dt=dt, band_width=band_width, force=force, bidisperse=bidisperse)
+    mode = resolve_pairs(pairs, max(ns), params.spin)
     dtype = np.dtype(dtype or jnp.zeros(()).dtype)
     batched_params, states = initial_states(params, radii, ns, replicas, seed=seed, speed=speed,
                                             zero_momentum=zero_momentum, band_width=band_width, dtype=dtype,
-                                            max_area_fraction=0.9 if force else MAX_AREA_FRACTION)
+                                            max_area_fraction=0.9 if force else MAX_AREA_FRACTION,
+                                            bidisperse=bidisperse)
     file_attrs = dict(steps=steps, dt=dt, record_every=record_every, integrator=integrator, t0=0.0, seed=seed,
                       speed=speed, zero_momentum=int(zero_momentum), trajectory=int(trajectory), guards=int(guards),
-                      checkpoint_every=chunk_steps, force=int(force), x64=int(dtype == np.float64), pairs=mode)
+                      checkpoint_every=chunk_steps, force=int(force), x64=int(dtype == np.float64), pairs=mode,
+                      bidisperse="none" if bidisperse is None else ":".join(f"{v:.12g}" for v in bidisperse))
     file_attrs.update(attrs or {})
     grid = dict(params=batched_params, radii=radii, ns=ns, replicas=replicas, steps=steps, band_width=band_width)
     return _run_grid(grid, file_attrs, batched_params, states, None, None, dtype, callback, shard)
@@ -562,18 +609,19 @@ def resume_sweep(ds: xr.Dataset, *, callback=None, shard: bool = True, attrs: di
     radii, ns, replicas = cfg["radii"], cfg["ns"], cfg["replicas"]
     n_members, n_max = len(radii) * len(ns) * replicas, max(ns)
     static = Params(flat=bool(int(a["flat"])), clamp_normal=bool(int(a["clamp_normal"])),
-                    contact_law=str(a["contact_law"]), ablation=str(a["ablation"]))
+                    contact_law=str(a["contact_law"]), ablation=str(a["ablation"]), spin=bool(int(a.get("spin", 0))))
     params_template = dataclasses.replace(static, **{k: np.zeros(n_members, np.float64) for k in LEAF_NAMES})
     batched_params = ckpt.from_variables(ds, params_template, "params", where)
     integrator = str(a["integrator"])
-    state_shape = State(*(jax.ShapeDtypeStruct((n_members, n_max), bool if f == "active" else dtype)
-                          for f in _STATE_FIELDS))
-    template = jax.eval_shape(lambda s, p: _initial_members(s, p, integrator, jnp.asarray(0.0, dtype)),
-                              state_shape, batched_params.astype(dtype))
+    state_shape = State(*(jax.ShapeDtypeStruct((n_max,), bool if f == "active" else dtype) for f in _STATE_FIELDS))
+    member_params = jax.tree_util.tree_map(lambda x: np.asarray(x)[0], batched_params).astype(dtype)
+    # with spin every member's springs' history has the length of the shared list's pairs at the checkpoint
+    template = checkpoint_template(state_shape, member_params, integrator, spring_slots_of(ds), members=n_members)
     carry = ckpt.from_variables(ds, template, "carry", where)
     grid_shape = (len(radii), len(ns), replicas)
     previous = {"time": ds.time.values}
-    names = list(SERIES) + ["max_pair_power"] + (list(TRAJECTORY_SERIES) if int(a["trajectory"]) else [])
+    names = (list(SERIES) + ["max_pair_power"] + (["kinetic_energy_spin"] if static.spin else [])
+             + (list(TRAJECTORY_SERIES) if int(a["trajectory"]) else []))
     for name in names:
         var = "max_pair_dissipative_power" if name == "max_pair_power" else name
         if var == "ablation_energy" and var not in ds and str(a.get("ablation", "none")) == "none":

@@ -294,6 +294,18 @@ def random_velocities(params: Params, theta, rng: np.random.Generator, speed: fl
     return v_theta, v_phi
 
 
+def bidisperse_diameters_for(values, n: int, seed: int) -> np.ndarray:
+    """The (n,) diameters [d] of ``sphere-md run --bidisperse D1:D2:FRAC --seed SEED`` (``values`` = (D1, D2,
+    FRAC)), and of the replica of a sweep whose seed is SEED.
+
+    Drawn by :func:`bidisperse_diameters` from the stream
+    ``numpy.random.default_rng(numpy.random.SeedSequence(seed).spawn(1)[0])``, a child of the seed independent
+    of the placement's stream (``default_rng(seed)``), so sizes are not correlated with positions.
+    """
+    rng = np.random.default_rng(np.random.SeedSequence(seed).spawn(1)[0])
+    return bidisperse_diameters(n, *values, rng)
+
+
 def random_state(params: Params, n: int, *, seed: int = 0, speed: float = 1.0, zero_momentum: bool = False,
                  diameter=1.0, mass=None, dtype=None, max_area_fraction: float = MAX_AREA_FRACTION) -> State:
     """A reproducible random State of ``n`` disks for ``params`` (see the module docstring).

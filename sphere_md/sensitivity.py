@@ -2,10 +2,12 @@
 
 The objective of one trajectory is the time average of the recorded kinetic energy,
 
-    J(p) = (1 / |S|) sum_{k in S} KE(t_k; p),     S = {k : t_k >= average_from},
-    t_k  = t0 + k * record_every * dt,  k = 0 .. steps / record_every    (t_0 = t0 is recorded, as in a run file)
+    J(p) = sum_{k in S} w_k KE(t_k; p) / sum_{k in S} w_k,     S = {k : t_k >= average_from},
+    t_k  = t0 + s_k dt,  s_0 = 0,  s_k = min(k record_every, steps)       (t_0 = t0 is recorded, as in a run file)
 
-[m g d], so J is exactly the mean of a ``sphere-md run`` file's ``kinetic_energy`` over ``time >= average_from``.
+[m g d], with w_k the interval record k closes (sphere_md.records: all equal, so J is the plain mean, when steps
+is a multiple of record_every; the shorter last interval weighs less otherwise), so J is exactly the time
+average of a ``sphere-md run`` file's ``kinetic_energy`` over ``time >= average_from``.
 Its derivative dJ/dp with respect to any traced leaf p of :class:`sphere_md.params.Params` (k_n [m g / d],
 gamma_n and gamma_s [sqrt(g/d)], mu, wall_restitution [-], ...) is the exact derivative of the discrete map
 (the integrator's steps), computed by automatic differentiation:
@@ -85,7 +87,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from sphere_md import neighbors as nl
-from sphere_md.initial import random_state
+from sphere_md import records
+from sphere_md.initial import bidisperse_diameters_for, random_state
 from sphere_md.observables import kinetic_energy
 from sphere_md.params import LEAF_NAMES, PAIR_BACKWARDS, Params
 from sphere_md.simulation import DEFAULT_SKIN, FAULTS, initial_carry, resolve_pairs, scan_records
@@ -117,13 +120,18 @@ def check_wrt(wrt) -> tuple[str, ...]:
 # --- states -------------------------------------------------------------------------------------------------
 
 def ensemble_states(params: Params, n: int, replicas: int = 1, *, seed: int = 0, speed: float = 1.0,
-                    zero_momentum: bool = False, dtype=None, **placement) -> State:
+                    zero_momentum: bool = False, dtype=None, bidisperse=None, **placement) -> State:
     """K = ``replicas`` initial States stacked on a leading axis; replica r is ``run --seed seed+r``'s state.
 
+    ``bidisperse`` (D1, D2, FRAC): replica r's diameters are ``run --bidisperse D1:D2:FRAC --seed seed+r``'s
+    (:func:`sphere_md.initial.bidisperse_diameters_for`), masses d_i^2.
     ``placement``: further keywords of :func:`sphere_md.initial.random_state` (``max_area_fraction``).
     """
+    def diameter(r):
+        return 1.0 if bidisperse is None else bidisperse_diameters_for(bidisperse, n, seed + r)
+
     return stack_states([random_state(params, n, seed=seed + r, speed=speed, zero_momentum=zero_momentum,
-                                      dtype=dtype, **placement) for r in range(replicas)])
+                                      dtype=dtype, diameter=diameter(r), **placement) for r in range(replicas)])
 
 
 def stack_states(states: Sequence[State]) -> State:
@@ -141,16 +149,23 @@ def as_ensemble(state_or_states) -> State:
 # --- the rollout --------------------------------------------------------------------------------------------
 
 def record_times(steps: int, dt: float, record_every: int, t0: float = 0.0) -> np.ndarray:
-    """The recorded times t0 + k record_every dt, k = 0 .. steps / record_every (t0 included, as in run files)."""
-    return t0 + dt * record_every * np.arange(steps // record_every + 1)
+    """The recorded times t0 + s_k dt, s_0 = 0, s_k = min(k record_every, steps) (t0 included and the last
+    step always recorded, as in run files: sphere_md.records)."""
+    return t0 + dt * np.concatenate([[0], records.record_steps(steps, record_every)])
 
 
-def average_mask(times: np.ndarray, average_from: float, dt: float) -> np.ndarray:
-    """1.0 where t_k >= average_from (with a 1e-6 dt tolerance for round-off), else 0.0."""
+def average_mask(times: np.ndarray, average_from: float, dt: float, record_every: int | None = None) -> np.ndarray:
+    """The weight of each record in J: 0.0 before average_from (a 1e-6 dt tolerance for round-off), else the
+    interval the record closes in units of record_every dt (sphere_md.records.record_weights): exactly 1.0 for
+    every record when steps is a multiple of record_every, less for a shorter last interval."""
     mask = (times >= average_from - 1e-6 * dt).astype(np.float64)
     if not mask.any():
         raise ValueError(f"average_from = {average_from:g} is after the last recorded time {times[-1]:g}")
-    return mask
+    if record_every is None or times.size < 2:
+        return mask
+    # from the integer steps, not the float times: equal intervals weigh exactly 1
+    steps_of = np.rint((times - times[0]) / dt).astype(np.int64)
+    return mask * records.record_weights(steps_of) / record_every
 
 
 def _with_leaves(params: Params, wrt: tuple[str, ...], x) -> Params:
@@ -162,13 +177,13 @@ def _stop(tree):
 
 
 def _ke_series(x, params: Params, state: State, nbrs, dt, t0, *, wrt, integrator, n_records, record_every,
-               window_records, guards, remat):
+               window_records, guards, remat, stop_step):
     """KE at t_0 .. t_{n_records} of one trajectory (n_records + 1,), its (fault, step, disk) triple, and the
     final neighbor list (None with all pairs; its ``overflow`` flag says whether the run must be redone)."""
     params = _with_leaves(params, wrt, x)
     carry = initial_carry(state, params, integrator, t0, neighbors=nbrs)
     options = dict(integrator=integrator, record_every=record_every, guards=guards, remat=remat,
-                   axis_name=None if nbrs is None else _REPLICA_AXIS)
+                   axis_name=None if nbrs is None else _REPLICA_AXIS, stop_step=jnp.asarray(stop_step))
     t0 = jnp.asarray(t0, dt.dtype)
     pieces = [kinetic_energy(state)[None]]
     if window_records is None or window_records >= n_records:
@@ -189,7 +204,7 @@ def _ke_series(x, params: Params, state: State, nbrs, dt, t0, *, wrt, integrator
     return jnp.concatenate(pieces), (carry.fault, carry.fault_step, carry.fault_disk), carry.neighbors
 
 
-_STATIC = ("wrt", "integrator", "n_records", "record_every", "window_records", "guards", "remat")
+_STATIC = ("wrt", "integrator", "n_records", "record_every", "window_records", "guards", "remat", "stop_step")
 
 
 @functools.partial(jax.jit, static_argnames=_STATIC + ("mode", "with_gradient"))
@@ -266,9 +281,10 @@ def _until_fits(run, nbrs, params: Params, states: State):
 def _prepare(params: Params, states: State, wrt, steps, dt, record_every, window, integrator, guards, remat,
              t0):
     wrt = check_wrt(wrt)
-    if steps % record_every:
-        raise ValueError(f"steps ({steps}) must be a multiple of record_every ({record_every})")
-    n_records = steps // record_every
+    if steps < 1 or record_every < 1:
+        raise ValueError(f"steps ({steps}) must be >= 1 (nothing to average otherwise) and record_every "
+                         f"({record_every}) >= 1")
+    n_records = records.n_records(steps, record_every)
     dtype = states.theta.dtype
     params = params.astype(dtype)
     window_records = None
@@ -280,7 +296,7 @@ def _prepare(params: Params, states: State, wrt, steps, dt, record_every, window
             raise ValueError(f"window = {window:g} must be a positive multiple of record_every * dt = {per_record:g}")
     x = jnp.stack([jnp.asarray(getattr(params, name), dtype) for name in wrt])
     static = dict(wrt=wrt, integrator=integrator, n_records=n_records, record_every=record_every,
-                  window_records=window_records, guards=guards, remat=remat)
+                  window_records=window_records, guards=guards, remat=remat, stop_step=steps)
     return x, params, static, jnp.asarray(dt, dtype), jnp.asarray(t0, dtype)
 
 
@@ -403,7 +419,7 @@ def sensitivity(params: Params, state_or_states=None, wrt=DEFAULT_WRT, *, steps:
     x, p, static, dt_arr, t0_arr = _prepare(params, states, wrt, steps, dt, record_every, window, integrator,
                                             guards, remat, t0)
     times = record_times(steps, dt, record_every, t0)
-    mask = jnp.asarray(average_mask(times, average_from, dt), states.theta.dtype)
+    mask = jnp.asarray(average_mask(times, average_from, dt, record_every), states.theta.dtype)
 
     def run(with_gradient):
         return lambda nb: _objective_batch(x, p, states, nb, dt_arr, t0_arr, mask, mode=mode,
@@ -442,7 +458,8 @@ def objective_replicas(params: Params, states: State, *, steps: int, dt: float, 
     states = as_ensemble(states)
     x, p, static, dt_arr, t0_arr = _prepare(params, states, ("gamma_n",), steps, dt, record_every, None,
                                             integrator, guards, False, t0)
-    mask = jnp.asarray(average_mask(record_times(steps, dt, record_every, t0), average_from, dt), states.theta.dtype)
+    mask = jnp.asarray(average_mask(record_times(steps, dt, record_every, t0), average_from, dt, record_every),
+                       states.theta.dtype)
     (value, _, _, fault, _), _ = _until_fits(
         lambda nb: _objective_batch(x, p, states, nb, dt_arr, t0_arr, mask, mode="reverse", with_gradient=False,
                                     **static), neighbor_list_for(p, states, pairs, skin), p, states)
@@ -452,7 +469,7 @@ def objective_replicas(params: Params, states: State, *, steps: int, dt: float, 
 def kinetic_energy_series(params: Params, states: State, *, steps: int, dt: float, record_every: int,
                           integrator: str = "verlet", t0: float = 0.0, guards: bool = True, pairs: str = "auto",
                           skin: float = DEFAULT_SKIN):
-    """Each replica's recorded KE series (K, steps / record_every + 1) [m g d] without derivatives, and the status.
+    """Each replica's recorded KE series (K, n_records + 1) [m g d] without derivatives, and the status.
 
     The objective of any averaging window is a mean of these columns, so one run at p + h and one at p - h
     give the central differences of every horizon at once (experiments/gradient_horizon.py).
@@ -460,7 +477,7 @@ def kinetic_energy_series(params: Params, states: State, *, steps: int, dt: floa
     states = as_ensemble(states)
     x, p, static, dt_arr, t0_arr = _prepare(params, states, ("gamma_n",), steps, dt, record_every, None,
                                             integrator, guards, False, t0)
-    mask = jnp.ones(steps // record_every + 1, states.theta.dtype)
+    mask = jnp.ones(records.n_records(steps, record_every) + 1, states.theta.dtype)
     (_, _, ke, fault, _), _ = _until_fits(
         lambda nb: _objective_batch(x, p, states, nb, dt_arr, t0_arr, mask, mode="reverse", with_gradient=False,
                                     **static), neighbor_list_for(p, states, pairs, skin), p, states)

@@ -35,6 +35,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from sphere_md import neighbors as nl
+from sphere_md import records
 from sphere_md._pytree import dataclass
 from sphere_md.forces import deepest_contact, interactions, outside_band
 from sphere_md.integrators import get_integrator
@@ -53,6 +54,9 @@ FAULTS = {
     1: "non-finite position or velocity",
     2: "overlap deeper than half a diameter",
     3: "a disk centre left the band",
+    # a blow-up the other guards can miss: along the parallels a disk's speed can grow without bound while it
+    # stays in the band (an unstable ablation); contacts are missed long before, and its float32 KE overflows
+    4: "a disk moved more than half its diameter in one step",
 }
 
 PAIRS = ("auto", "all", "neighbor")
@@ -134,6 +138,39 @@ def initial_carry(state: State, params: Params, integrator: str, t0=0.0, step0=0
                     capacity, skin, neighbors)
 
 
+def checkpoint_template(state: State, params: Params, integrator: str, spring_slots: int = 0,
+                        members: int | None = None) -> SimCarry:
+    """The structure, shapes and dtypes (``jax.ShapeDtypeStruct`` leaves) of a checkpointed carry: the SimCarry
+    of :func:`initial_carry` at ``state`` (arrays or ShapeDtypeStructs of one run) without its neighbor list.
+
+    With ``params.spin`` the carry also holds the spins and the springs' history, whose length is the list's
+    pair capacity at the checkpoint (``spring_slots``: its ``neighbor_capacity[2]``); the list itself is not
+    needed.  ``members``: prepend a member axis of that length to every leaf (a sweep's carry).
+    """
+    plain = dataclasses.replace(params, spin=False)
+    carry = jax.eval_shape(lambda s, p: initial_carry(s, p, integrator), state, plain)
+    if params.spin:
+        from sphere_md.rotation import ContactHistory, SpinCarry
+
+        n, dtype = state.theta.shape[-1], state.theta.dtype
+        spin = SpinCarry(jax.ShapeDtypeStruct((n,), dtype), jax.ShapeDtypeStruct((n,), dtype),
+                         ContactHistory(jax.ShapeDtypeStruct((spring_slots,), jnp.int32),
+                                        jax.ShapeDtypeStruct((spring_slots,), jnp.int32),
+                                        jax.ShapeDtypeStruct((spring_slots,), dtype)))
+        carry = dataclasses.replace(carry, integrator=dataclasses.replace(carry.integrator, spin=spin))
+    if members is not None:
+        carry = jax.tree_util.tree_map(lambda x: jax.ShapeDtypeStruct((members,) + tuple(x.shape), x.dtype), carry)
+    return carry
+
+
+def spring_slots_of(ds, group: str = "carry") -> int:
+    """The springs' history length of a checkpoint in ``ds`` (0 without one): its list's pair capacity."""
+    name = f"checkpoint_{group}_neighbor_capacity"
+    if name not in ds:
+        return 0
+    return int(np.asarray(ds[name].values).reshape(-1, CAPACITY_FIELDS).max(axis=0)[2])
+
+
 def observe(carry: SimCarry, params: Params, t, integrator: str, trajectory: bool = False) -> dict:
     """The recorded quantities at the carry's current state (one extra force evaluation, per record)."""
     state = get_integrator(integrator).to_state(carry.integrator, params)
@@ -181,12 +218,15 @@ def _embedded(state: State, params: Params):
     return to_embedded(state.theta, state.phi, state.v_theta, state.v_phi, params.radius, params.flat)
 
 
-def _guard(info, integrator_state_leaves, pos, active, diameter, params: Params, t, neighbors):
+def _guard(info, integrator_state_leaves, pos, active, diameter, params: Params, t, neighbors, speed_squared=None,
+           dt=None):
     """Fault code (0 = fine) and disk index of the step just taken (the disk only matters when code > 0).
 
-    ``pos``, ``active``, ``diameter``: the disks after the step, at time ``t``; ``neighbors`` the list the step used.
-    Per step only three scalar reductions run (non-finite leaves, the deepest overlap ratio, a centre outside
-    the band without the polar angle); the disk is searched only at a fault (the cond's other branch).
+    ``pos``, ``active``, ``diameter``: the disks after the step, at time ``t``; ``neighbors`` the list the step used;
+    ``speed_squared`` (N,) |v_i|^2 after the step and ``dt`` the step: fault 4 when |v_i| dt > d_i / 2.
+    Per step only four scalar reductions run (non-finite leaves, the deepest overlap ratio, a centre outside
+    the band without the polar angle, the fastest disk); the disk is searched only at a fault (the cond's other
+    branch).
     """
     inter = info.interactions
     # x * 0 is 0 for a finite x and NaN for an infinite or NaN one.
@@ -202,13 +242,21 @@ def _guard(info, integrator_state_leaves, pos, active, diameter, params: Params,
     finite = sum(jnp.sum(x * 0) for x in by_shape.values()) == 0
     deep = inter.max_overlap_ratio > 0.5
     outside = jnp.any(outside_band(pos, active, params, t))
-    code = jnp.where(~finite, 1, jnp.where(deep, 2, jnp.where(outside, 3, 0)))
+    if speed_squared is None:
+        fast = jnp.zeros((), bool)
+        too_fast = jnp.zeros(active.shape, bool)
+    else:
+        too_fast = active & (speed_squared * (dt * dt) > 0.25 * diameter * diameter)
+        fast = jnp.any(too_fast)
+    code = jnp.where(~finite, 1, jnp.where(deep, 2, jnp.where(outside, 3, jnp.where(fast, 4, 0))))
 
     def which_disk():
         finite_disks = poison(lambda x: tuple(range(1, x.ndim))) == 0
         deepest = deepest_contact(pos, active, diameter, params, neighbors)[1]
         return jnp.where(code == 1, jnp.argmin(finite_disks),
-                         jnp.where(code == 2, deepest, jnp.argmax(outside_band(pos, active, params, t)))).astype(jnp.int32)
+                         jnp.where(code == 2, deepest,
+                                   jnp.where(code == 3, jnp.argmax(outside_band(pos, active, params, t)),
+                                             jnp.argmax(too_fast)))).astype(jnp.int32)
 
     # Under vmap the cond becomes a select: both branches run.
     disk = jax.lax.cond(code > 0, which_disk, lambda: jnp.zeros((), jnp.int32))
@@ -222,7 +270,7 @@ def _per_disk_leaves(tree, n):
 
 def scan_records(carry: SimCarry, params: Params, dt, t_start, *, integrator: str, n_records: int,
             record_every: int, trajectory: bool = False, guards: bool = True, remat: bool = False,
-            axis_name=None):
+            axis_name=None, stop_step=None):
     """Advance ``n_records * record_every`` steps from ``carry``; return the new carry and the records.
 
     Pure and unjitted (differentiate it, vmap it, or jit it: :func:`advance` is its jitted form).
@@ -236,6 +284,10 @@ def scan_records(carry: SimCarry, params: Params, dt, t_start, *, integrator: st
     every step's force evaluation (module docstring); its ``overflow`` flag in the returned carry
     says whether the chunk must be redone with a larger list.  ``axis_name`` (static): the name of the vmapped
     member axis, so that the members of an ensemble agree on when to rebuild their lists.
+    ``stop_step`` (traced, or None for no end): the run's last step.  A step that would go beyond it leaves the
+    carry as it was (its result is discarded by a select), so the last record of a run whose ``steps`` is not a
+    multiple of ``record_every`` closes a shorter interval at ``stop_step`` with the same compiled program
+    (sphere_md.records).  The neighbor list alone is not held back: after the run's end nothing steps with it.
     """
     integ = get_integrator(integrator)
 
@@ -257,6 +309,7 @@ def scan_records(carry: SimCarry, params: Params, dt, t_start, *, integrator: st
         new = SimCarry(icarry, c.step + 1, c.dissipated.add(info.dissipated_work),
                        c.injected.add(info.injected_work + info.ablation_work), c.ablation.add(info.ablation_work),
                        c.fault, c.fault_step, c.fault_disk, c.neighbor_capacity, c.neighbor_skin, nbrs)
+        beyond = None if stop_step is None else c.step >= stop_step
         if guards:
             # Leaves the step passed through unchanged (diameters, masses, the active mask) cannot have turned
             # non-finite in it: only the ones it made are checked (the same tracer object is the same value).
@@ -264,14 +317,18 @@ def scan_records(carry: SimCarry, params: Params, dt, t_start, *, integrator: st
             leaves = [x for x in _per_disk_leaves(icarry, info.interactions.force.shape[0]) if id(x) not in unchanged]
             after = integ.to_state(icarry, params)
             code, disk = _guard(info, leaves, positions_of(integ, icarry, params), after.active, after.diameter,
-                                params, t + dt, nbrs)
+                                params, t + dt, nbrs, after.v_theta * after.v_theta + after.v_phi * after.v_phi, dt)
             first = (c.fault == 0) & (code > 0)
+            if beyond is not None:
+                first = first & ~beyond     # a discarded step cannot fault the run
             new = dataclasses.replace(
                 new,
                 fault=jnp.where(first, code, c.fault),
                 fault_step=jnp.where(first, (c.step + 1).astype(jnp.int32), c.fault_step),
                 fault_disk=jnp.where(first, disk, c.fault_disk))
             frozen = new.fault > 0
+            if beyond is not None:
+                frozen = frozen | beyond
             # Keep the last good state once faulted (the record then shows it, the host cuts it off).  A select
             # per leaf: 0.06-0.12 ms a step faster than a lax.cond at N = 16 000 (the cond copied the (N, 3)
             # leaves into its output buffers every step); under vmap a cond would become this select anyway.
@@ -283,6 +340,13 @@ def scan_records(carry: SimCarry, params: Params, dt, t_start, *, integrator: st
                 step=keep(c.step, new.step), dissipated=jax.tree_util.tree_map(keep, c.dissipated, new.dissipated),
                 injected=jax.tree_util.tree_map(keep, c.injected, new.injected),
                 ablation=jax.tree_util.tree_map(keep, c.ablation, new.ablation))
+        elif beyond is not None:
+            def keep_before_end(old, fresh):
+                return jnp.where(beyond, old, fresh)
+
+            held = jax.tree_util.tree_map(keep_before_end, dataclasses.replace(c, neighbors=None),
+                                          dataclasses.replace(new, neighbors=None))
+            new = dataclasses.replace(held, neighbors=nbrs)
         return new, None
 
     if remat:
@@ -303,8 +367,8 @@ def scan_records(carry: SimCarry, params: Params, dt, t_start, *, integrator: st
     carry = dataclasses.replace(carry, neighbors=nl.rebuild(
         carry.neighbors, positions_of(integ, carry.integrator, params), state.active, params,
         statics=(state.diameter, state.mass)))
-    carry, records = jax.lax.scan(one_record, carry, None, length=n_records)
-    return dataclasses.replace(carry, neighbors=dataclasses.replace(carry.neighbors, table=None)), records
+    carry, recorded = jax.lax.scan(one_record, carry, None, length=n_records)
+    return dataclasses.replace(carry, neighbors=dataclasses.replace(carry.neighbors, table=None)), recorded
 
 
 # XLA's CPU pipeline removes jax.lax.optimization_barrier before fusion (the pass "cse_barrier_expander"), so the
@@ -470,7 +534,8 @@ def simulate(params: Params, state: State, *, steps: int = 10000, dt: float = 1e
              skin: float = DEFAULT_SKIN) -> SimulationResult:
     """Integrate ``state`` for ``steps`` steps of ``dt``, recording every ``record_every`` steps.
 
-    Records at t0 and after every ``record_every`` steps: kinetic, potential (gravity + contact + wall),
+    Records at t0, after every ``record_every`` steps and at the last step (``steps`` need not be a multiple of
+    ``record_every``; ``steps=0`` records t0 alone: sphere_md.records): kinetic, potential (gravity + contact + wall),
     total energy, the cumulative dissipated and injected work, contact count, L_z and its rigid-rotation KE.
     The run goes in chunks of about ``chunk_steps`` steps (one compiled function for all of them);
     ``callback(result_so_far)`` is called after each chunk (progress, checkpoints).  To continue a run pass
@@ -482,12 +547,12 @@ def simulate(params: Params, state: State, *, steps: int = 10000, dt: float = 1e
     chunks redone after a neighbor-list overflow, ``["builds"]`` the list's builds (one per chunk and one per
     rebuild) during this call (diagnostics only: not written to files, so a resumed run's file stays equal).
     """
-    if steps % record_every:
-        raise ValueError(f"steps ({steps}) must be a multiple of record_every ({record_every})")
+    if steps < 0 or record_every < 1:
+        raise ValueError(f"steps ({steps}) must be >= 0 and record_every ({record_every}) >= 1")
     dtype = state.theta.dtype
     given_params = params
     params = params.astype(dtype)
-    n_records = steps // record_every
+    n_records = records.n_records(steps, record_every)
     mode = resolve_pairs(pairs, int(state.theta.shape[-1]), params.spin)
     options = dict(steps=steps, dt=dt, record_every=record_every, integrator=integrator, t0=t0, pairs=mode)
     stats = dict(redone_chunks=0, builds=0)
@@ -503,30 +568,35 @@ def simulate(params: Params, state: State, *, steps: int = 10000, dt: float = 1e
     else:
         series = {k: [np.asarray(v)] for k, v in previous.items()}
         carry = attach_neighbors(carry, params, integrator, mode, skin)
-    done_records = int(carry.step) // record_every
+    done_records = records.records_done(int(carry.step), record_every)
     chunk = choose_chunk(n_records, max(1, chunk_steps // record_every))
     dt_arr, t0_arr = jnp.asarray(dt, dtype), jnp.asarray(t0, dtype)
+    # traced, so that every run length shares one program; the last record closes at this step (sphere_md.records)
+    stop_step = jnp.asarray(steps)
+    all_steps = records.record_steps(steps, record_every)
     status = "complete"
     fault = None
     while done_records < n_records:
         before = carry
-        carry, records = advance(before, params, dt_arr, t0_arr, integrator=integrator, n_records=chunk,
-                                 record_every=record_every, trajectory=trajectory, guards=guards)
+        carry, recorded = advance(before, params, dt_arr, t0_arr, integrator=integrator, n_records=chunk,
+                                  record_every=record_every, trajectory=trajectory, guards=guards,
+                                  stop_step=stop_step)
         while overflowed(carry):
             # Redo the chunk from its start with a larger list: a contact is never dropped.
             before = regrow_neighbors(before, carry, params, integrator)
             stats["redone_chunks"] += 1
-            carry, records = advance(before, params, dt_arr, t0_arr, integrator=integrator, n_records=chunk,
-                                     record_every=record_every, trajectory=trajectory, guards=guards)
-        records = jax.device_get(records)
+            carry, recorded = advance(before, params, dt_arr, t0_arr, integrator=integrator, n_records=chunk,
+                                      record_every=record_every, trajectory=trajectory, guards=guards,
+                                      stop_step=stop_step)
+        recorded = jax.device_get(recorded)
         if carry.neighbors is not None:
             stats["builds"] += int(carry.neighbors.n_builds) - int(before.neighbors.n_builds)
-        steps_of_records = (done_records + 1 + np.arange(chunk)) * record_every
+        steps_of_records = all_steps[done_records:done_records + chunk]
         fault_code = int(carry.fault)
         keep = chunk
         if fault_code:
             keep = int(np.sum(steps_of_records < int(carry.fault_step)))
-        for k, v in records.items():
+        for k, v in recorded.items():
             series[k].append(np.asarray(v)[:keep])
         series["time"].append(t0 + steps_of_records[:keep] * dt)
         done_records += chunk

@@ -123,10 +123,10 @@ def check_ablation_integrator(ablation: str, integrator: str) -> None:
 
 def validate_run_options(steps, dt, record_every, n=None, speed=None):
     """Check the run options; returns (steps, dt, record_every) as int, float, int."""
-    steps = check_int("steps", steps, 1)
+    # any steps >= 0: the last record closes a shorter interval when steps is not a multiple of record_every,
+    # and steps = 0 records the initial state alone (sphere_md.records)
+    steps = check_int("steps", steps, 0)
     record_every = check_int("record_every", record_every, 1)
-    if steps % record_every:
-        raise InputError(f"steps ({steps}) must be a multiple of record_every ({record_every})")
     dt = check_range("dt", dt, 0.0, None, low_open=True)
     if n is not None:
         check_int("n", n, 1)

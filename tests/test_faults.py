@@ -95,6 +95,21 @@ def test_guard_disk_outside_the_band():
     assert result.series["time"].max() < result.fault["step"] * 1e-3
 
 
+
+def test_guard_a_disk_faster_than_half_a_diameter_per_step():
+    """Along a parallel a disk can speed up without bound and stay in the band (an unstable ablation member did;
+    its float32 KE then overflows in the figures): the speed guard stops it at the first step with
+    |v| dt > d / 2, naming it, while a disk at 0.4 d a step runs on."""
+    params = Params(radius=5.0, gravity=0.0, k_n=2000.0, gamma_n=0.0, gamma_s=0.0, mu=0.0)
+    slow = simulate(params, _two_disks(params, [math.pi / 2, math.pi / 2], [0.0, math.pi], v_phi=[400.0, 0.0]),
+                    steps=20, dt=1e-3, record_every=10)   # 8 d along the equator: half way to the other disk
+    assert slow.status == "complete"
+    fast = simulate(params, _two_disks(params, [math.pi / 2, math.pi / 2], [0.0, math.pi], v_phi=[0.0, 600.0]),
+                    steps=40, dt=1e-3, record_every=10)
+    assert fast.status == "failed: a disk moved more than half its diameter in one step at step 1 (disk 1)"
+    assert fast.fault == dict(code=4, step=1, disk=1, reason="a disk moved more than half its diameter in one step")
+    np.testing.assert_array_equal(fast.series["time"], [0.0])
+
 def test_guard_non_finite_state_via_cli(tmp_path):
     """A forced run with an absurd dt (--dt 0.5, t_c ~ 0.07) blows up; the file keeps the records before the
     fault, says 'failed: ...' with the step, and the exit status is 3."""

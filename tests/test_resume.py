@@ -29,6 +29,10 @@ RUN = ["run", "--x64", "--radius", "5", "--n", "12", "--steps", "600", "--record
        "--checkpoint-every", "40", "--seed", "3", "--no-progress"]
 SWEEP = ["sweep", "--x64", "--radii", "5,6", "--n", "6,10", "--replicas", "2", "--steps", "600", "--record-every",
          "10", "--checkpoint-every", "40", "--seed", "3", "--no-progress"]
+# with spin (issue 22): the springs' history is part of the checkpoint and must come back bit for bit
+SPIN = ["--spin", "--k-t", "1000", "--wall-friction", "0.3"]
+SPIN_RUN = [*RUN, *SPIN, "--n", "50", "--latitude", "20"]   # dense enough that every checkpoint holds springs
+SPIN_SWEEP = [*SWEEP, *SPIN]
 IGNORED_ATTRS = ("wall_time_s",)
 
 
@@ -86,15 +90,15 @@ def reference(tmp_path_factory):
     """Uninterrupted run and sweep files, written in this process by the same CLI."""
     folder = tmp_path_factory.mktemp("reference")
     files = {}
-    for kind, argv in (("run", RUN), ("sweep", SWEEP)):
+    for kind, argv in (("run", RUN), ("sweep", SWEEP), ("spin-run", SPIN_RUN), ("spin-sweep", SPIN_SWEEP)):
         files[kind] = str(folder / f"{kind}.nc")
         assert main([*argv, "--out", files[kind]]) == 0
     return files
 
 
-@pytest.mark.parametrize("kind", ["run", "sweep"])
+@pytest.mark.parametrize("kind", ["run", "sweep", "spin-sweep"])
 def test_sigkill_then_resume_is_bitwise_the_uninterrupted_run(kind, reference, tmp_path):
-    argv = RUN if kind == "run" else SWEEP
+    argv = {"run": RUN, "sweep": SWEEP, "spin-sweep": SPIN_SWEEP}[kind]
     out = str(tmp_path / f"{kind}.nc")
     code, err = _stop_at_checkpoint([*argv, "--out", out], out, signal.SIGKILL)
     assert code == -signal.SIGKILL, err
@@ -102,9 +106,21 @@ def test_sigkill_then_resume_is_bitwise_the_uninterrupted_run(kind, reference, t
         assert killed.attrs["status"] == "running"
         assert 1 < killed.sizes["time"] < 61
         assert any(name.startswith("checkpoint_carry_") for name in killed.variables)
-    proc = _resume([kind, "--resume", out])
+    proc = _resume([kind.removeprefix("spin-"), "--resume", out])
     assert f"wrote {out}" in proc.stdout
     _assert_same_file(out, reference[kind])
+
+
+def test_sigterm_then_resume_of_a_spin_run_is_bitwise(reference, tmp_path):
+    out = str(tmp_path / "spin.nc")
+    code, err = _stop_at_checkpoint([*SPIN_RUN, "--out", out], out, signal.SIGTERM)
+    assert code == 130, err
+    with xr.open_dataset(out) as stopped:
+        assert stopped.attrs["status"] == "interrupted" and int(stopped.attrs["spin"]) == 1
+        assert any("spin_history_xi" in name for name in stopped.variables)
+        assert np.any(stopped["checkpoint_carry_integrator_spin_history_xi"].values != 0)  # springs loaded
+    _resume(["run", "--resume", out])
+    _assert_same_file(out, reference["spin-run"])
 
 
 def test_sigterm_writes_the_checkpoint_then_resume_is_bitwise(reference, tmp_path, capsys):

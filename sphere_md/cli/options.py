@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import math
 
+from sphere_md.initial import bidisperse_diameters_for  # noqa: F401  (the CLI's name for it)
 from sphere_md.params import ABLATIONS, CONTACT_LAWS, Params
 from sphere_md.validation import InputError, check_ablation_integrator, check_range
 
@@ -82,10 +83,13 @@ def add_model_options(parser: argparse.ArgumentParser, geometry: bool = True, n:
 
 def add_run_options(parser: argparse.ArgumentParser):
     g = parser.add_argument_group("run options")
-    g.add_argument("--steps", type=_int, default=RUN_DEFAULTS["steps"], help="number of steps (10000)")
+    g.add_argument("--steps", type=_int, default=RUN_DEFAULTS["steps"],
+                   help="number of steps (10000), any integer >= 0: 0 writes the initial state (placement and "
+                        "energies) alone")
     g.add_argument("--dt", type=_float, default=RUN_DEFAULTS["dt"], help="time step in sqrt(d/g) (1e-3)")
     g.add_argument("--record-every", type=_int, default=RUN_DEFAULTS["record_every"],
-                   help="record the series every this many steps (100); must divide --steps")
+                   help="record the series every this many steps (100), and always at the last step: "
+                        "--steps 250 --record-every 100 records steps 0, 100, 200, 250 (the time axis says when)")
     g.add_argument("--seed", type=_int, default=RUN_DEFAULTS["seed"], help="random seed of the initial state (0)")
     g.add_argument("--speed", type=_float, default=RUN_DEFAULTS["speed"],
                    help="initial speed of every disk, random directions (1)")
@@ -129,20 +133,6 @@ def format_bidisperse(values) -> str:
     """The file attribute of ``--bidisperse``: "D1:D2:FRAC" (numbers as %.12g), or "none" without it."""
     return "none" if values is None else ":".join(f"{float(v):.12g}" for v in values)
 
-
-def bidisperse_diameters_for(values, n: int, seed: int):
-    """The (n,) diameters [d] of ``sphere-md run --bidisperse D1:D2:FRAC --seed SEED``.
-
-    Drawn by :func:`sphere_md.initial.bidisperse_diameters` from the stream
-    ``numpy.random.default_rng(numpy.random.SeedSequence(seed).spawn(1)[0])``, a child of the seed independent
-    of the placement's stream (``default_rng(seed)``), so sizes are not correlated with positions.
-    """
-    import numpy as np
-
-    from sphere_md.initial import bidisperse_diameters
-
-    rng = np.random.default_rng(np.random.SeedSequence(seed).spawn(1)[0])
-    return bidisperse_diameters(n, *values, rng)
 
 
 def resolve_latitude(args, radius: float) -> float:

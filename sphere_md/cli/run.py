@@ -253,13 +253,13 @@ def _new_run(args):
 
 def _resumed_run(args):
     """(params, state, attrs, run settings, carry, previous series, out) from a --resume file."""
-    import jax
     import numpy as np
 
     from sphere_md import checkpoint as ckpt
     from sphere_md.io import FileFormatError, open_sphere_md
     from sphere_md.params import LEAF_NAMES, Params
-    from sphere_md.simulation import SERIES, TRAJECTORY_SERIES, initial_carry
+    from sphere_md.records import records_done
+    from sphere_md.simulation import SERIES, TRAJECTORY_SERIES, checkpoint_template, spring_slots_of
     from sphere_md.state import State
 
     where = f"--resume file {args.resume!r}"
@@ -279,13 +279,10 @@ def _resumed_run(args):
                          where)
     out = args.out or args.resume
     check_output_path(out)
-    if int(a.get("spin", 0)):
-        raise InputError(f"{where} is a --spin run: resuming one is not supported yet (its contact springs would "
-                         "need the neighbor list before the checkpoint is read); start it again instead")
     enable_x64_for(a)
     dtype = np.dtype(np.float64 if int(a["x64"]) else np.float32)
     static = Params(flat=bool(int(a["flat"])), clamp_normal=bool(int(a["clamp_normal"])),
-                    contact_law=str(a["contact_law"]), ablation=str(a["ablation"]))
+                    contact_law=str(a["contact_law"]), ablation=str(a["ablation"]), spin=bool(int(a.get("spin", 0))))
     params = ckpt.from_variables(ds, static.replace(**{k: np.zeros((), np.float64) for k in LEAF_NAMES}), "params",
                                  where)
     try:
@@ -295,9 +292,11 @@ def _resumed_run(args):
     except KeyError as exc:
         raise FileFormatError(f"{where} lacks the final-state variable {exc}; it cannot be resumed") from None
     integrator = str(a["integrator"])
-    template = jax.eval_shape(lambda s, p: initial_carry(s, p, integrator), state, params.astype(dtype))
+    # with spin the springs' history has the length of the list's pairs at the checkpoint (its capacities)
+    template = checkpoint_template(state, params.astype(dtype), integrator, spring_slots_of(ds))
     carry = ckpt.from_variables(ds, template, "carry", where)
-    names = list(SERIES) + ["max_pair_power"] + (list(TRAJECTORY_SERIES) if int(a["trajectory"]) else [])
+    names = (list(SERIES) + ["max_pair_power"] + (["kinetic_energy_spin"] if static.spin else [])
+             + (list(TRAJECTORY_SERIES) if int(a["trajectory"]) else []))
     previous = {"time": ds.time.values}
     for name in names:
         var = "max_pair_dissipative_power" if name == "max_pair_power" else name
@@ -307,7 +306,7 @@ def _resumed_run(args):
         if var not in ds:
             raise FileFormatError(f"{where} lacks the series {var}; it cannot be resumed")
         previous[name] = ds[var].values
-    if len(previous["time"]) - 1 != int(carry.step) // int(a["record_every"]):
+    if len(previous["time"]) - 1 != records_done(int(carry.step), int(a["record_every"])):
         raise FileFormatError(f"{where}: its series ({len(previous['time'])} records) do not match its checkpoint "
                               f"(step {int(carry.step)})")
     attrs = {k: v for k, v in a.items() if not ckpt.is_checkpoint_attr(k) and k not in _NOT_CARRIED}

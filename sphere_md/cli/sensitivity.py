@@ -25,7 +25,9 @@ from sphere_md.cli.options import (
     _int,
     add_model_options,
     add_run_options,
+    format_bidisperse,
     params_from_args,
+    parse_bidisperse,
     resolve_latitude,
     run_attrs,
 )
@@ -57,7 +59,7 @@ def add_parser(sub):
     g.add_argument("--window", type=_float, default=None, metavar="TAU",
                    help="truncated backpropagation: cut the derivative's memory every TAU time units (a multiple "
                         "of --record-every * --dt); the estimator to use past the chaos horizon (docs/sensitivity.md)")
-    add_model_options(p)
+    add_model_options(p, bidisperse=True)
     add_run_options(p)
     p.set_defaults(func=sensitivity_command, parser=p)
     return p
@@ -67,10 +69,10 @@ def prepare(args):
     """(params, states, sensitivity keyword options, file attributes) from the parsed options; InputError if bad."""
     import jax.numpy as jnp
 
-    from sphere_md.initial import FORCED_AREA_FRACTION, MAX_AREA_FRACTION
+    from sphere_md.initial import FORCED_AREA_FRACTION, MAX_AREA_FRACTION, bidisperse_diameters_for
     from sphere_md.integrators import available
     from sphere_md.sensitivity import check_wrt, ensemble_states
-    from sphere_md.validation import validate_all, validate_params
+    from sphere_md.validation import check_packing, check_time_step, validate_all, validate_params, validate_run_options
 
     if args.out is None:
         raise InputError("--out is required (the output file, e.g. --out sens.nc)")
@@ -87,8 +89,17 @@ def prepare(args):
     latitude = resolve_latitude(args, radius)
     n = MODEL_DEFAULTS["n"] if args.n is None else args.n
     params = validate_params(params_from_args(args, radius, latitude))
-    steps, dt, record_every = validate_all(params, n=n, steps=args.steps, dt=args.dt, record_every=args.record_every,
-                                           speed=args.speed, force=args.force)
+    bidisperse = None if args.bidisperse is None else parse_bidisperse(args.bidisperse)
+    if bidisperse is None:
+        steps, dt, record_every = validate_all(params, n=n, steps=args.steps, dt=args.dt,
+                                               record_every=args.record_every, speed=args.speed, force=args.force)
+    else:  # as sphere-md run: the dt check with the lightest disks, the packing with the drawn sizes
+        steps, dt, record_every = validate_run_options(args.steps, args.dt, args.record_every, n, args.speed)
+        sizes = bidisperse_diameters_for(bidisperse, check_int("--n", n, 1), args.seed)
+        check_time_step(params, dt, args.force, mass=sizes**2)
+        check_packing(params, n, args.force, diameter=sizes)
+    if steps == 0:
+        raise InputError("--steps 0: the objective is a time average over the run, so sensitivity needs --steps >= 1")
     replicas = check_int("--replicas", args.replicas, 1)
     last = steps * dt
     average_from = check_range("--average-from", args.average_from, 0.0, last)
@@ -101,14 +112,16 @@ def prepare(args):
             raise InputError(f"--window {window:g} must be a multiple of --record-every * --dt = {per_record:g}")
     dtype = jnp.float64 if args.x64 else jnp.float32
     states = ensemble_states(params, n, replicas, seed=args.seed, speed=args.speed, zero_momentum=args.zero_momentum,
-                             dtype=dtype, max_area_fraction=FORCED_AREA_FRACTION if args.force else MAX_AREA_FRACTION)
+                             dtype=dtype, max_area_fraction=FORCED_AREA_FRACTION if args.force else MAX_AREA_FRACTION,
+                             bidisperse=bidisperse)
     options = dict(wrt=wrt, steps=steps, dt=dt, record_every=record_every, average_from=average_from,
                    integrator=args.integrator, mode=args.mode, window=window, pairs=args.pairs,
                    pair_backward=args.pair_backward)
     attrs = run_attrs(args)
     from sphere_md.simulation import resolve_pairs
 
-    attrs["pairs"] = resolve_pairs(args.pairs, n)   # the choice made (auto: the list from 64 disks)
+    attrs["pairs"] = resolve_pairs(args.pairs, n, params.spin)   # the choice made (auto: the list from 64 disks)
+    attrs["bidisperse"] = format_bidisperse(bidisperse)
     attrs.update(kind="sensitivity", n=n, latitude=latitude, replicas=replicas,
                  band_width=2 * radius * math.radians(latitude), window="none" if window is None else window)
     return params, states, options, attrs

@@ -14,7 +14,16 @@ import math
 import sys
 import time
 
-from sphere_md.cli.options import MODEL_DEFAULTS, _float, _int, add_model_options, add_run_options, params_from_args
+from sphere_md.cli.options import (
+    MODEL_DEFAULTS,
+    _float,
+    _int,
+    add_model_options,
+    add_run_options,
+    format_bidisperse,
+    params_from_args,
+    parse_bidisperse,
+)
 from sphere_md.cli.run import (
     Interrupt,
     Stop,
@@ -58,7 +67,7 @@ def add_parser(sub):
     d.add_argument("--num-processes", type=_int, default=None, help="with --distributed: the number of processes")
     d.add_argument("--process-id", type=_int, default=None, help="with --distributed: this process's index")
     add_checkpoint_options(p)
-    add_model_options(p, geometry=False, n=False)
+    add_model_options(p, geometry=False, n=False, bidisperse=True)
     add_run_options(p)
     p.set_defaults(func=sweep_command, parser=p)
     return p
@@ -94,7 +103,8 @@ def _resume_values(ds) -> dict:
     values = {k: a.get(k) for k in ("k_n", "gamma_n", "gamma_s", "mu", "wall_restitution", "gravity", "drive_amplitude",
                                     "drive_frequency", "flat", "integrator", "clamp_normal", "contact_law", "ablation",
                                     "zero_momentum", "steps", "dt", "record_every", "seed", "speed", "x64",
-                                    "trajectory", "checkpoint_every", "replicas", "pairs")}
+                                    "trajectory", "checkpoint_every", "replicas", "pairs", "spin", "k_t",
+                                    "wall_friction", "bidisperse")}
     values["latitude"] = a.get("latitude")
     values["band_width"] = a.get("band_width")
     return values
@@ -134,12 +144,14 @@ def sweep_command(args) -> int:
         ckpt.check_resumable(resume_ds, "sweep", where)
         check_version(resume_ds.attrs, where)
         _check_resume_grid(args, resume_ds, where)
+        if args.bidisperse is not None:  # compare as the file stores it
+            args.bidisperse = format_bidisperse(parse_bidisperse(args.bidisperse))
         check_resume_options(args, _resume_values(resume_ds), where)
         out = args.out or args.resume
         check_output_path(out)
         enable_x64_for(resume_ds.attrs)
         steps = int(resume_ds.attrs["steps"])
-        done = (resume_ds.sizes["time"] - 1) * int(resume_ds.attrs["record_every"])
+        done = min(steps, (resume_ds.sizes["time"] - 1) * int(resume_ds.attrs["record_every"]))
         shape = "x".join(str(resume_ds.sizes[d]) for d in ensembles.MEMBER_DIMS)
     else:
         if args.out is None:
@@ -160,6 +172,7 @@ def sweep_command(args) -> int:
         latitude = MODEL_DEFAULTS["latitude"] if args.latitude is None else args.latitude
         params = params_from_args(args, radii[0], latitude)
         steps, _, record_every = validate_run_options(args.steps, args.dt, args.record_every, speed=args.speed)
+        bidisperse = None if args.bidisperse is None else parse_bidisperse(args.bidisperse)
         done = 0
         every = default_checkpoint_every(steps, record_every) if args.checkpoint_every is None else \
             check_int("--checkpoint-every", args.checkpoint_every, 1)
@@ -190,7 +203,7 @@ def sweep_command(args) -> int:
                                      zero_momentum=args.zero_momentum, band_width=args.band_width,
                                      trajectory=args.trajectory, chunk_steps=every, force=args.force,
                                      dtype=jnp.float64 if args.x64 else jnp.float32, callback=on_chunk,
-                                     pairs=args.pairs)
+                                     pairs=args.pairs, bidisperse=bidisperse)
         except Stop as stop:
             partial = stop.args[0]
             partial.attrs["status"] = "interrupted"

@@ -31,6 +31,7 @@ import math
 import numpy as np
 from scipy.stats import t as stats_t
 
+from sphere_md.records import time_average
 from sphere_md.studies import plan, statistics
 
 MEMBER_METRICS = ("ke_initial", "ke_peak", "t_peak", "pe_released", "ke_late", "mech_rise", "ke_growth", "t_settle",
@@ -54,7 +55,13 @@ def member_metrics(time, series: dict) -> dict:
     k_peak = int(np.nanargmax(ke))
     ke_peak = float(ke[k_peak])
     late = t >= t[-1] - plan.LATE_FRACTION * (t[-1] - t[0])
-    ke_late = float(np.mean(ke[late]))
+
+    def average(values, select):
+        # a time average: each record weighs the interval it closes (sphere_md.records; the plain mean when the
+        # records are equally spaced, a shorter last interval weighs less)
+        return float(time_average(values, t, select))
+
+    ke_late = average(ke, late)
     # the excess over the late level: KE < SETTLE_FRACTION x peak when the late KE is far below the peak (a decay
     # to rest), and still defined when a true plateau holds more than that fraction of the peak
     excess = plan.SETTLE_FRACTION * (ke_peak - ke_late)
@@ -66,7 +73,13 @@ def member_metrics(time, series: dict) -> dict:
                t_settle=t_settle, mech_initial=float(mech[0]), mech_final=float(mech[-1]),
                dissipated_final=float(np.asarray(series["dissipated_energy"], np.float64)[-1]))
     blocks = np.array_split(np.flatnonzero(t >= 0.5 * (t[0] + t[-1])), plan.STATIONARY_BLOCKS)
-    out["late_drift"] = (float((np.mean(ke[blocks[-1]]) - np.mean(ke[blocks[0]])) / max(ke_peak, 1e-300))
+
+    def in_block(block):
+        mask = np.zeros(t.size, bool)
+        mask[block] = True
+        return mask
+
+    out["late_drift"] = ((average(ke, in_block(blocks[-1])) - average(ke, in_block(blocks[0]))) / max(ke_peak, 1e-300)
                          if all(b.size for b in blocks) else math.nan)
     interacting = np.asarray(series.get("interacting", np.full(t.size, np.nan)), np.float64)
     audit = mech + np.asarray(series["dissipated_energy"], np.float64) - np.asarray(series["injected_energy"],
@@ -87,7 +100,7 @@ def member_metrics(time, series: dict) -> dict:
                 out[f"c_{model}"] = float(fit["c"]) if fit["ok"] and fit["c"] is not None else math.nan
     for name in ("rotation", "free", "interacting", "n_free"):
         values = np.asarray(series.get(name, np.full(t.size, np.nan)), np.float64)
-        out[f"late_{name}"] = float(np.mean(values[late]))
+        out[f"late_{name}"] = average(values, late)
     return out
 
 
