@@ -9,7 +9,7 @@
 Layers: space -> forces -> integrators -> simulation -> (ensembles, sensitivity) -> io / cli.
 """
 
-from sphere_md import analysis, trajectory  # noqa: F401  (modules: sm.analysis.coordination, ...)
+from sphere_md import analysis, compile_cache, trajectory  # noqa: F401  (modules: sm.analysis.coordination, ...)
 from sphere_md._version import __version__
 from sphere_md.ensembles import sweep
 from sphere_md.forces import Interactions, interactions
@@ -23,6 +23,11 @@ from sphere_md.space import geodesic_distance, sphere_space, strip_space
 from sphere_md.state import State, make_state
 from sphere_md.trajectory import simulate_trajectory, write_gsd
 from sphere_md.validation import InputError
+
+# JAX's persistent compilation cache by default (sphere_md/compile_cache.py: SPHERE_MD_CACHE_DIR moves it or,
+# "off", turns it off; a folder already given to JAX is kept).  Importing compiles nothing, so it applies to
+# every program of the process.
+compile_cache.enable()
 
 __all__ = [
     "__version__", "analysis", "angular_momentum_z", "contact_time", "geodesic_distance", "InputError",

@@ -25,6 +25,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     parser = OneLineParser(prog="sphere-md", description=__doc__.splitlines()[0],
                            epilog="Run 'sphere-md COMMAND --help' for the options of each command.")
+    parser.add_argument("--no-cache", action="store_true",
+                        help="do not use JAX's persistent compilation cache (default: on, in $SPHERE_MD_CACHE_DIR "
+                             "or ~/.cache/sphere_md/jax; SPHERE_MD_CACHE_DIR=off turns it off too)")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=OneLineParser)
     sub.required = True
     for name in SUBCOMMANDS:
@@ -35,6 +38,10 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv=None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    if args.no_cache:
+        from sphere_md import compile_cache
+
+        compile_cache.disable()
     if getattr(args, "x64", False):
         import jax
 
