@@ -9,6 +9,12 @@
 Layers: space -> forces -> integrators -> simulation -> (ensembles, sensitivity) -> io / cli.
 """
 
+import os as _os
+
+# Before jaxlib loads: its persistent-cache loader logs two spurious C++ errors per program on every warm run
+# (sphere_md/compile_cache.py); a level the user set is kept.
+_os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "3")
+
 from sphere_md import analysis, compile_cache, trajectory  # noqa: F401  (modules: sm.analysis.coordination, ...)
 from sphere_md._version import __version__
 from sphere_md.ensembles import sweep

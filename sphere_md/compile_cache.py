@@ -3,7 +3,8 @@
 A run's programs (the run loop, the observers, the list builds) take seconds to compile and are the same from one
 process to the next; with the cache a second ``sphere-md run`` of the same shapes loads them from disk instead.
 
-    folder     $SPHERE_MD_CACHE_DIR, else $XDG_CACHE_HOME/sphere_md/jax, else ~/.cache/sphere_md/jax
+    folder     $SPHERE_MD_CACHE_DIR, else $XDG_CACHE_HOME/sphere_md/jax/<machine>, else
+               ~/.cache/sphere_md/jax/<machine> (one folder per CPU type: :func:`machine_tag`)
     off        SPHERE_MD_CACHE_DIR=off (or none, 0, or empty), or ``sphere-md --no-cache COMMAND``
     yours      a cache folder you already gave JAX (JAX_COMPILATION_CACHE_DIR, or jax.config's
                jax_compilation_cache_dir set before sphere_md is imported) is kept as it is
@@ -11,6 +12,14 @@ process to the next; with the cache a second ``sphere-md run`` of the same shape
 Every program is stored, however fast it compiled (jax_persistent_cache_min_compile_time_secs = 0 unless
 JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS says otherwise), so a warm run compiles nothing.
 The cache is keyed by the program, the jax/jaxlib versions and the machine, so a stale entry is never used.
+
+Noise: jaxlib 0.10.1's loader logs two spurious errors for every program it loads from the cache ("Target machine
+feature +prefer-no-gather is not supported on the host machine ... could lead to execution errors such as
+SIGILL": LLVM tuning preferences taken for CPU features, jax-ml/jax#38445, openxla/xla#44565), ~70 lines for a
+warm default run; the entries load and run correctly (same machine, checked by the tests' bitwise resumes).
+``import sphere_md`` therefore keeps XLA's C++ log to fatal messages (TF_CPP_MIN_LOG_LEVEL=3) unless the
+environment already sets TF_CPP_MIN_LOG_LEVEL or jax was imported first; XLA errors that matter still reach
+Python as exceptions.
 
 Known risk: jaxlib 0.10.1 has crashed (segfault) inside LoadedExecutable.serialize(), the cache write, in pytest
 processes that had compiled many hundreds of programs (~150 tests, 2026-12-14; tests/conftest.py, .ci/run).  A
@@ -26,11 +35,29 @@ OFF = ("off", "none", "0", "")
 ENVIRONMENT = "SPHERE_MD_CACHE_DIR"
 
 
+def machine_tag() -> str:
+    """A short name for this machine's CPU (architecture and a hash of its instruction-set flags): XLA:CPU code
+    compiled for one CPU can crash (SIGILL) on another, and jaxlib's own check of that cannot be trusted (it
+    rejects even its own machine's entries in words, jax-ml/jax#38445), so machines that share a home folder
+    (a cluster's nodes) keep separate caches."""
+    import hashlib
+    import platform
+
+    flags = ""
+    try:
+        with open("/proc/cpuinfo") as handle:
+            flags = next((line for line in handle if line.startswith(("flags", "Features"))), "")
+    except OSError:
+        flags = platform.processor()
+    digest = hashlib.sha1(" ".join(sorted(flags.split())).encode()).hexdigest()[:10]
+    return f"{platform.machine() or 'cpu'}-{digest}"
+
+
 def default_folder(environ=None) -> str:
-    """$XDG_CACHE_HOME/sphere_md/jax, or ~/.cache/sphere_md/jax."""
+    """$XDG_CACHE_HOME/sphere_md/jax/<machine>, or ~/.cache/sphere_md/jax/<machine> (:func:`machine_tag`)."""
     environ = os.environ if environ is None else environ
     base = environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
-    return os.path.join(base, "sphere_md", "jax")
+    return os.path.join(base, "sphere_md", "jax", machine_tag())
 
 
 def chosen_folder(environ=None) -> str | None:

@@ -62,8 +62,9 @@ the positions it is given: it remakes the contact list alone from the half list 
 ~6.5 ms for the whole list) when a disk has moved REBUILD_FRACTION s = s / 2 (1 - 1e-2) since its build, and the
 whole list as well when some disk is then beyond CONTACT_BUILD_FRACTION skin = (skin - s) / 2 = 11/24 skin of the
 list's build.  (1) implies the list's own skin / 2 invariant; :func:`check_step` checks (1) for a list with a
-contact list.  The model with spin keeps its tangential springs per half-list slot and runs over
-the half list.
+contact list.  The model with spin keeps its tangential springs per half-list slot (row order, where they are
+remapped by pair after a rebuild) and runs the law over the half list interleaved (:func:`spin_table`: the same
+permutation as a contact list's, the springs gathered into it and back each step).
 
 The wall list (the run loop's wall law).  The contact list's build also lists the disks within d_i / 2 + s of a
 parallel (the driven bottom one widened by the drive amplitude |A|), ascending, in ``wall_capacity`` slots
@@ -144,6 +145,8 @@ class PairTable:
                        within d_i / 2 + contact skin (+ |A| at the bottom) of a parallel at the build, ascending,
                        padded with N - 1
     wall_mask          (W,) bool: a real slot of an active disk (None without a wall list)
+    order              None, or for the model with spin (:func:`spin_table`) the half-list slot (row order, where
+                       the springs live) of each table slot: the table is the half list interleaved
 
     It changes only when the list is rebuilt, so the run loop makes it in the rebuild (:func:`update` with
     ``statics=``) instead of every step: at N = 16 000 these gathers, selects and the division are ~0.3 ms of a
@@ -160,6 +163,7 @@ class PairTable:
     reference: jnp.ndarray | None = None
     wall_disks: jnp.ndarray | None = None
     wall_mask: jnp.ndarray | None = None
+    order: jnp.ndarray | None = None
 
 
 def pair_table(pair_i, pair_j, active, diameter, mass, reference=None) -> PairTable:
@@ -170,6 +174,24 @@ def pair_table(pair_i, pair_j, active, diameter, mass, reference=None) -> PairTa
     j = jnp.where(valid, pair_j, n - 1)
     return PairTable(i, j, valid & active[i] & active[j], *pair_constants(diameter[i], diameter[j], mass[i], mass[j]),
                      reference)
+
+
+def interleaved_rank(slot, capacity: int):
+    """The inverse of :func:`interleaved_slot`: the row-order rank held by ``slot`` of an interleaved table
+    (slot y A + x holds rank x B + y, A lanes of B slots)."""
+    lanes = interleave_lanes(capacity)
+    lanes_arr = jnp.asarray(lanes, slot.dtype)
+    return jax.lax.rem(slot, lanes_arr) * jnp.asarray(capacity // lanes, slot.dtype) + jax.lax.div(slot, lanes_arr)
+
+
+def spin_table(pair_i, pair_j, active, diameter, mass, reference=None) -> PairTable:
+    """The :class:`PairTable` of the whole half list, interleaved (:func:`interleaved_slot`), for the model with
+    spin: its springs stay per half-list slot in row order (where :mod:`sphere_md.rotation` remaps them by pair),
+    the law runs over the interleaved slots (``order``: the half-list slot of each), so the scatter of the forces
+    and torques onto the first disks no longer updates one row several times in a row."""
+    order = interleaved_rank(jnp.arange(pair_i.shape[0], dtype=jnp.int32), pair_i.shape[0])
+    table = pair_table(pair_i[order], pair_j[order], active, diameter, mass, reference)
+    return dataclasses.replace(table, order=order)
 
 
 def _near_pairs(pair_i, pair_j, pos, active, diameter, params: Params, skin):
@@ -605,6 +627,8 @@ def rebuild(nbrs: NeighborList, pos, active, params: Params, statics=None) -> Ne
         return nbrs
     if uses_contacts(nbrs, params):
         return rebuild_contacts(nbrs, pos, active, params, statics)
+    if params.spin:
+        return dataclasses.replace(nbrs, table=spin_table(pair_i, pair_j, active, *statics))
     return dataclasses.replace(nbrs, table=pair_table(pair_i, pair_j, active, *statics))
 
 
@@ -895,8 +919,11 @@ def neighbor_pairs(pos, vel, active, diameter, mass, params: Params, idx, frames
         fi = (frames[0][i], frames[1][i])
         fj = (frames[0][j], frames[1][j])
     spin_pairs = None
+    order = table.order
     if spin is not None:
         omega, v_half, omega_half, xi, dt = spin
+        if order is not None:   # the springs live per half-list slot: into the table's interleaved order
+            xi = xi[order]
         spin_pairs = (omega[i], omega[j], v_half[i], v_half[j], omega_half[i], omega_half[j], xi, dt)
     if frames is not None:   # an ablation evaluated from each end (sphere_md.ablations), with the disks' own frames
         return _ablated_pairs(pos, vel, params, table, i, j, pair_mask, fi, fj, n)
@@ -914,7 +941,10 @@ def neighbor_pairs(pos, vel, active, diameter, mass, params: Params, idx, frames
     if spin is None:
         return out
     torque_pair, xi_new, removed = terms[6:]
-    torque = jnp.zeros((n,), torque_pair.dtype).at[i].add(torque_pair, indices_are_sorted=True).at[j].add(torque_pair)
+    torque = jnp.zeros((n,), torque_pair.dtype).at[i].add(torque_pair, indices_are_sorted=order is None)
+    torque = torque.at[j].add(torque_pair)
+    if order is not None:       # back to the half list's row order
+        xi_new = xi_new[interleaved_slot(jnp.arange(xi_new.shape[0], dtype=jnp.int32), xi_new.shape[0])]
     return out + ((torque, xi_new, jnp.sum(removed)),)
 
 
