@@ -37,9 +37,8 @@ import jax.numpy as jnp
 import numpy as np
 import xarray as xr
 
+from sphere_md import capacities, records
 from sphere_md import checkpoint as ckpt
-from sphere_md import neighbors as nl
-from sphere_md import records
 from sphere_md.initial import (
     MAX_AREA_FRACTION,
     area_fraction,
@@ -358,8 +357,9 @@ def simulate_members(params: Params, states: State | None, *, steps: int, dt: fl
         dev_states = _to_devices(_pad_members(states, n_padded), sharding)
         nbrs = None
         if mode == "neighbor":
-            nbrs = place(nl.allocate(_embedded_members(dev_states, dev_params), dev_states.active,
-                                     dev_states.diameter, dev_params, skin=skin))
+            # sized for the densest pile any member can reach (sphere_md.capacities): the sweep compiles once
+            nbrs = place(capacities.allocate(_embedded_members(dev_states, dev_params), dev_states, dev_params,
+                                             skin))
         dev_carry = _initial_members(dev_states, dev_params, integrator, t0_arr, nbrs)
         first = _to_host(_observe_members(dev_carry, dev_params, t0_arr, integrator, trajectory), n_members)
         series = {k: [np.asarray(first[k])[:, None]] for k in series_names}

@@ -860,7 +860,8 @@ def reallocate(nbrs: NeighborList, pos, active, diameter, params: Params, capaci
 
     Use it to redo a chunk whose list overflowed: the new capacities cover the largest occupancy, neighbour,
     pair and contact counts ``nbrs`` met during the chunk (times ``capacity_multiplier``; the contact count, which
-    grows fastest as a system settles, times its square), so the redo cannot overflow the same way.  The skin is
+    grows fastest as a system settles, times its square), and at least the capacities ``nbrs`` had, so the redo
+    cannot overflow the same way.  The skin is
     kept unless ``skin`` is given.  A list without a contact list (``contact_capacity`` 0) gets none again.
     """
     def grow(found):
@@ -869,11 +870,15 @@ def reallocate(nbrs: NeighborList, pos, active, diameter, params: Params, capaci
 
     if skin is None:
         skin = float(np.max(np.asarray(nbrs.skin)))
+    # never smaller than the list was (a list sized from packing bounds keeps them where it did not overflow)
     return allocate(pos, active, diameter, params, skin=skin, capacity_multiplier=capacity_multiplier,
                     max_contacts=None if nbrs.contact_capacity > 0 else 0,
-                    min_cell_capacity=grow(nbrs.max_occupancy), min_neighbors=grow(nbrs.max_count),
-                    min_pairs=grow(nbrs.max_pair_count), min_contacts=grow(grow(nbrs.max_contact_count)),
-                    max_walls=None if nbrs.wall_capacity > 0 else 0, min_walls=grow(grow(nbrs.max_wall_count)))
+                    min_cell_capacity=max(grow(nbrs.max_occupancy), nbrs.cell_capacity),
+                    min_neighbors=max(grow(nbrs.max_count), nbrs.max_neighbors),
+                    min_pairs=max(grow(nbrs.max_pair_count), nbrs.max_pairs),
+                    min_contacts=max(grow(grow(nbrs.max_contact_count)), nbrs.contact_capacity),
+                    max_walls=None if nbrs.wall_capacity > 0 else 0,
+                    min_walls=max(grow(grow(nbrs.max_wall_count)), nbrs.wall_capacity))
 
 
 def capacity_of(nbrs: NeighborList | None):

@@ -34,8 +34,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from sphere_md import capacities, records
 from sphere_md import neighbors as nl
-from sphere_md import records
 from sphere_md._pytree import dataclass
 from sphere_md.forces import deepest_contact, interactions, outside_band
 from sphere_md.integrators import get_integrator
@@ -560,7 +560,8 @@ def simulate(params: Params, state: State, *, steps: int = 10000, dt: float = 1e
         nbrs = None
         if mode == "neighbor":
             pos, _ = _embedded(state, params)
-            nbrs = nl.allocate(pos, state.active, state.diameter, params, skin=skin)
+            # sized for the pile the run can reach (sphere_md.capacities), so that the run loop compiles once
+            nbrs = capacities.allocate(pos, state, params, skin)
         carry = _initial_carry_jit(state, params, integrator, t0, neighbors=nbrs)
         first = jax.device_get(_observe_jit(carry, params, jnp.asarray(t0, dtype), integrator, trajectory))
         series = {k: [np.asarray(v)[None]] for k, v in first.items()}

@@ -169,7 +169,9 @@ GRIDS = {"quick": QUICK, "standard": STANDARD, "tiny": TINY, "mechanism": MECHAN
 # The studies whose noise floor is measured (dt / 2 float64 reruns), where a grid does not rerun every main and
 # ablation sweep: the quick grid reruns the two sweeps of the paper's own protocols.
 # The mechanism grids measure dt with their own dt / 2 variants (float32, the same members), not with these.
-RERUN_STUDIES = {"quick": ("radius_latitude", "number"), "mechanism": (), "tiny-mechanism": ()}
+# The tiny grid (the tests' end-to-end run) reruns the same two as the quick grid: every path of the rerun code.
+RERUN_STUDIES = {"quick": ("radius_latitude", "number"), "tiny": ("radius_latitude", "number"), "mechanism": (),
+                 "tiny-mechanism": ()}
 
 
 @dataclasses.dataclass(frozen=True)
