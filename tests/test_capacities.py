@@ -143,4 +143,4 @@ def test_a_falling_sweep_compiles_its_run_loop_once(tmp_path):
     # 2 radii x 2 disk counts (padded to 80 slots), the members piling up at different rates: one program
     log = _run_log(tmp_path, "sweep", "--radii", "4,5", "--n", "40,80", "--latitude", "40", "--steps", "4000",
                    "--pairs", "neighbor", "--out", str(tmp_path / "sweep.nc"))
-    assert log.count(COMPILED) == 1
+    assert log.count("Finished XLA compilation of jit(_members_scan)") == 1
