@@ -26,19 +26,22 @@ reproduce-standard: $(STAMP)
 
 reproduce-full: reproduce-standard
 
-# The tests run in two pytest sessions (by file name), each on three xdist workers, one test file per worker at a
-# time (--dist loadfile: a module's fixtures are built once): compilation is single-threaded and the CLI tests
-# wait on subprocesses, so three workers keep the two cores busy (CI took 1616 s with one process per group).
-# Two sessions of three workers, so that no process runs more than ~60 tests: jaxlib 0.10.1 segfaulted now and
+# The tests run in two pytest sessions (by file name), each on two xdist workers: --dist loadgroup sends every
+# test to a worker on its own, except the tests of a file with a module-scoped fixture, which stay together so the
+# fixture is built once (tests/conftest.py marks them).  Compilation is single-threaded and the CLI tests wait on
+# subprocesses, so two workers keep the two cores busy (CI took 1616 s with one process per group,
+# 1378 s with three workers a session, which contended for memory).
+# Two sessions, so that no process runs more than ~90 tests: jaxlib 0.10.1 segfaulted now and
 # then inside compilation or the persistent-cache write after ~150 tests in one process
 # (docs/results/performance.md; .ci/run retries once on such a crash).
 TESTS := $(sort $(wildcard tests/test_*.py))
 TESTS_1 := $(filter tests/test_a% tests/test_b% tests/test_c% tests/test_d% tests/test_e% tests/test_f% \
 	tests/test_g% tests/test_h% tests/test_i% tests/test_j% tests/test_k% tests/test_l% tests/test_m%,$(TESTS))
 # the longest files first, so that no worker starts one near the end while the others wait
-HEAVY := tests/test_neighbors.py tests/test_reproduce.py tests/test_resume.py tests/test_notebooks.py
-TESTS_2 := $(filter $(HEAVY),$(TESTS)) $(filter-out $(TESTS_1) $(HEAVY),$(TESTS))
-PYTEST := $(BIN)/python -m pytest -q -n 3 --dist loadfile
+HEAVY := tests/test_reproduce.py tests/test_neighbors.py tests/test_resume.py tests/test_sensitivity.py \
+	tests/test_notebooks.py
+TESTS_2 := $(HEAVY) $(filter-out $(TESTS_1) $(HEAVY),$(TESTS))
+PYTEST := $(BIN)/python -m pytest -q -n 2 --dist loadgroup
 
 test: $(STAMP)
 	$(BIN)/ruff check sphere_md tests experiments benchmarks

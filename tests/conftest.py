@@ -16,3 +16,20 @@ jax.config.update("jax_enable_x64", True)
 CACHE = os.environ.get("SPHERE_MD_JAX_CACHE", os.path.join(os.path.dirname(os.path.dirname(__file__)), ".jax_cache"))
 jax.config.update("jax_compilation_cache_dir", CACHE)
 jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+
+
+def pytest_collection_modifyitems(config, items):
+    """For pytest-xdist's ``--dist loadgroup`` (make test): the tests of a file that defines a module-scoped fixture
+    stay together on one worker, so the fixture is built once; every other test is sent to a worker on its own,
+    which keeps the workers busy to the end (a long file such as test_ablations.py no longer runs on one worker
+    while the others wait).  Without xdist the mark does nothing."""
+    import pytest
+
+    for item in items:
+        module_id = item.nodeid.split("::")[0]
+        info = getattr(item, "_fixtureinfo", None)
+        if info is None:
+            continue
+        if any(d.scope in ("module", "package", "session") and d.baseid == module_id
+               for defs in info.name2fixturedefs.values() for d in defs):
+            item.add_marker(pytest.mark.xdist_group(module_id))

@@ -126,9 +126,9 @@ def _run_log(tmp_path, *options):
 
 
 def test_a_falling_pile_compiles_its_run_loop_once(tmp_path):
-    # 80 disks fall 7 d into a pile on the bottom parallel (with the capacities of the start, the list overflowed
-    # and the loop was compiled again as the pile formed); the final partial record interval adds no program
-    log = _run_log(tmp_path, "run", "--n", "80", "--radius", "5", "--latitude", "40", "--steps", "5050",
+    # 60 disks fall 5 d into a pile on the bottom parallel (with the capacities of the start, d1e1c3e, the list
+    # overflowed and the loop was compiled twice); the final partial record interval adds no program
+    log = _run_log(tmp_path, "run", "--n", "60", "--radius", "4", "--latitude", "40", "--steps", "3050",
                    "--pairs", "neighbor", "--out", str(tmp_path / "pile.nc"))
     assert log.count(COMPILED) == 1
     import xarray as xr
@@ -136,11 +136,12 @@ def test_a_falling_pile_compiles_its_run_loop_once(tmp_path):
     with xr.open_dataset(tmp_path / "pile.nc") as ds:
         assert ds.attrs["status"] == "complete"
         assert float(ds["n_contacts"][-1]) > float(ds["n_contacts"][0])
-        assert float(ds["time"][-1]) == pytest.approx(5.05)
+        assert float(ds["time"][-1]) == pytest.approx(3.05)
 
 
 def test_a_falling_sweep_compiles_its_run_loop_once(tmp_path):
-    # 2 radii x 2 disk counts (padded to 80 slots), the members piling up at different rates: one program
-    log = _run_log(tmp_path, "sweep", "--radii", "4,5", "--n", "40,80", "--latitude", "40", "--steps", "4000",
+    # 2 radii x 2 disk counts (padded to 60 slots), the members piling up at different rates: one program (d1e1c3e
+    # compiled it twice)
+    log = _run_log(tmp_path, "sweep", "--radii", "3.5,4", "--n", "30,60", "--latitude", "40", "--steps", "3000",
                    "--pairs", "neighbor", "--out", str(tmp_path / "sweep.nc"))
     assert log.count("Finished XLA compilation of jit(_members_scan)") == 1
