@@ -15,9 +15,9 @@ import jax  # noqa: E402
 jax.config.update("jax_enable_x64", True)
 CACHE = os.environ.get("SPHERE_MD_JAX_CACHE", os.path.join(os.path.dirname(os.path.dirname(__file__)), ".jax_cache"))
 jax.config.update("jax_compilation_cache_dir", CACHE)
-# Programs that take a quarter of a second or more are stored: under pytest-xdist four worker processes (two
-# sessions of two) would otherwise each compile the shared ones again.
-jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.25)
+# Programs that take a second or more are stored (0.25 s made the first session slower on CI, 341 -> 403 s: the
+# cache's writes and reads of many small programs cost more than their compilation).
+jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
 
 
 def pytest_collection_modifyitems(config, items):
