@@ -49,6 +49,8 @@ import math
 
 import numpy as np
 
+from sphere_md import neighbors as nl
+from sphere_md.ablations import reach_margin
 from sphere_md.params import Params
 
 # The depth of overlap, as a fraction of the smallest diameter, that the bounds allow every pair at once.
@@ -115,8 +117,6 @@ def run_capacities(params: Params, state, skin: float) -> dict:
     cell_capacity, max_neighbors, max_pairs, max_contacts, max_walls (module docstring), each capped at what N
     disks can use.  Feed them to :func:`sphere_md.neighbors.allocate` as its ``min_*`` (a larger count at the
     start still wins)."""
-    from sphere_md import neighbors as nl
-    from sphere_md.ablations import reach_margin
 
     active = np.asarray(state.active, bool)
     diameter = np.asarray(state.diameter, np.float64)
@@ -175,8 +175,6 @@ def overlap_bound(params: Params, state) -> float:
 def allocate(pos, state, params: Params, skin: float):
     """:func:`sphere_md.neighbors.allocate` at ``pos`` with at least :func:`run_capacities` (the run loop's list:
     sized once for the pile the run can reach)."""
-    from sphere_md import neighbors as nl
-
     bound = run_capacities(params, state, skin)
     return nl.allocate(pos, state.active, state.diameter, params, skin=skin,
                        min_cell_capacity=bound["cell_capacity"], min_neighbors=bound["max_neighbors"],
