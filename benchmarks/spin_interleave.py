@@ -66,11 +66,10 @@ def main(argv=None):
     import jax.numpy as jnp
 
     from sphere_md import neighbors, simulation
-    from sphere_md.space import to_embedded
 
     params, state = throughput.sphere_system(args.n, args.area_fraction, jnp.float32)
     params = params.replace(spin=True, k_t=jnp.asarray(1000.0, jnp.float32), wall_friction=jnp.asarray(0.3, jnp.float32))
-    pos, _ = to_embedded(state.theta, state.phi, state.v_theta, state.v_phi, params.radius, params.flat)
+    pos, _ = params.surface.embed(state.theta, state.phi, state.v_theta, state.v_phi)
     nbrs = neighbors.allocate(pos, state.active, state.diameter, params, skin=throughput.SKIN, capacity_multiplier=1.5)
     carry = simulation._initial_carry_jit(state, params, "verlet", 0.0, neighbors=nbrs)
     warm = program(params, carry, args.steps, True)

@@ -159,13 +159,11 @@ def sphere_program(params, state, pairs, steps, records=1):
     import jax.numpy as jnp
 
     from sphere_md import neighbors, simulation
-    from sphere_md.space import to_embedded
-
     dtype = state.theta.dtype
     nbrs = None
     t_alloc = time.perf_counter()
     if pairs == "neighbor":
-        pos, _ = to_embedded(state.theta, state.phi, state.v_theta, state.v_phi, params.radius, params.flat)
+        pos, _ = params.surface.embed(state.theta, state.phi, state.v_theta, state.v_phi)
         nbrs = jax.block_until_ready(neighbors.allocate(pos, state.active, state.diameter, params, skin=SKIN))
     t_alloc = time.perf_counter() - t_alloc
     carry = simulation._initial_carry_jit(state, params, "verlet", 0.0, neighbors=nbrs)
@@ -173,13 +171,11 @@ def sphere_program(params, state, pairs, steps, records=1):
     info = dict(redone=0, allocate_s=t_alloc)
 
     def run(c):
-        out, _ = simulation.advance(c, params, dt, t0, integrator="verlet", n_records=records,
-                                    record_every=steps // records)
-        while simulation.overflowed(out):
-            info["redone"] += 1
-            c = simulation.regrow_neighbors(c, out, params, "verlet")
-            out, _ = simulation.advance(c, params, dt, t0, integrator="verlet", n_records=records,
-                                        record_every=steps // records)
+        _, (out, _), redone = simulation.until_fits(
+            lambda start: simulation.advance(start, params, dt, t0, integrator="verlet", n_records=records,
+                                             record_every=steps // records),
+            c, lambda start, outputs: simulation.regrow_neighbors(start, outputs[0], params, "verlet"))
+        info["redone"] += redone
         return out
 
     return carry, run, info
@@ -240,11 +236,10 @@ def bench_ensemble(members, n, area_fraction, dtype, repeats, steps, pairs="neig
 
     def run(c):
         nonlocal redone
-        out, _ = ensembles.advance_members(c, params, dt, t0, **options)
-        while simulation.overflowed(out):
-            redone += 1
-            c = simulation.regrow_neighbors(c, out, params, "verlet", batched=True)
-            out, _ = ensembles.advance_members(c, params, dt, t0, **options)
+        _, (out, _), times = simulation.until_fits(
+            lambda start: ensembles.advance_members(start, params, dt, t0, **options), c,
+            lambda start, outputs: simulation.regrow_neighbors(start, outputs[0], params, "verlet", batched=True))
+        redone += times
         return out
 
     first, times, carry = timed_chunks(run, carry, repeats)
@@ -259,7 +254,6 @@ def profile_sphere(n, area_fraction, dtype, steps, trace_dir=None):
 
     from sphere_md import forces, neighbors, simulation
     from sphere_md.integrators import verlet
-    from sphere_md.space import up_tangent
 
     params, state = sphere_system(n, area_fraction, dtype)
     carry0, run, _ = sphere_program(params, state, "neighbor", steps)
@@ -286,8 +280,8 @@ def profile_sphere(n, area_fraction, dtype, steps, trace_dir=None):
         "pair loop (force only)": scan(lambda c: nudge(c, neighbors.neighbor_pairs(
             c.pos, c.vel, act, diam, mass, params, nbrs)[0]), carry),
         "walls + gravity": scan(lambda c: nudge(c, forces.wall_terms(c.pos, c.vel, act, diam, mass, params, 0.0)[0]
-                                               + up_tangent(c.pos, params.flat)), carry),
-        "geodesic drift": scan(lambda c: verlet.VerletCarry(*verlet.geodesic_drift(c.pos, c.vel, c.accel, params.radius, dt),
+                                               + params.surface.up_tangent(c.pos)), carry),
+        "geodesic drift": scan(lambda c: verlet.VerletCarry(*params.surface.drift(c.pos, c.vel, c.accel, dt),
                                                             c.dissipated_power, c.injected_power, c.active,
                                                             c.diameter, c.mass), carry),
         "list check (no rebuild)": scan(lambda c: nudge(c, neighbors.needs_rebuild(nbrs, c.pos, act, params)), carry),

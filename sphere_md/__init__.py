@@ -6,7 +6,9 @@
     result = sm.simulate(params, state, steps=10000, dt=1e-3, record_every=100)
     ds = sm.to_xarray(result)                            # contract.md layout
 
-Layers: space -> forces -> integrators -> simulation -> (ensembles, sensitivity) -> io / cli.
+Layers: backend -> surfaces -> params, state -> forces, neighbors -> integrators -> simulation ->
+(ensembles, sensitivity) -> studies, io / cli.  A run's geometry is one surface object, ``params.surface``
+(:mod:`sphere_md.surfaces`); ``space`` keeps the jax-md spaces.
 """
 
 import os as _os
@@ -15,7 +17,7 @@ import os as _os
 # (sphere_md/compile_cache.py); a level the user set is kept.
 _os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "3")
 
-from sphere_md import analysis, compile_cache, trajectory  # noqa: F401  (modules: sm.analysis.coordination, ...)
+from sphere_md import analysis, compile_cache, defects, surfaces, trajectory  # noqa: F401  (modules: sm.analysis, ...)
 from sphere_md._version import __version__
 from sphere_md.ensembles import sweep
 from sphere_md.forces import Interactions, interactions
@@ -36,9 +38,9 @@ from sphere_md.validation import InputError
 compile_cache.enable()
 
 __all__ = [
-    "__version__", "analysis", "angular_momentum_z", "contact_time", "geodesic_distance", "InputError",
+    "__version__", "analysis", "angular_momentum_z", "contact_time", "defects", "geodesic_distance", "InputError",
     "interactions", "Interactions", "kinetic_energy", "kinetic_energy_rotation", "make_state", "open_sphere_md",
     "pad_state", "pair_contact_time", "pair_restitution", "Params", "random_state", "read_final_state", "sensitivity",
     "simulate", "simulate_trajectory", "SimulationResult", "sphere_space", "State", "strip_space", "sweep",
-    "to_xarray", "trajectory", "wall_damping", "write_gsd", "write_netcdf",
+    "surfaces", "to_xarray", "trajectory", "wall_damping", "write_gsd", "write_netcdf",
 ]

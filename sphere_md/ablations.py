@@ -40,7 +40,8 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 
-from sphere_md.space import angles_of, pair_geometry, safe_norm
+from sphere_md.backend import safe_norm
+from sphere_md.surfaces.sphere import angles_of
 
 #: Ablations evaluated from each end of a pair (their two forces are not opposite, or carry a radial load).
 PER_END = ("frame-difference", "radial-to-tangential", "norm-kept-projection", "coordinate-normal",
@@ -54,7 +55,7 @@ VERLET_ONLY = ("norm-kept-projection",)
 def is_per_end(params) -> bool:
     """Whether the pair law of ``params`` is an ablation evaluated from each end (never on the strip: every
     ablation needs curvature, and on the strip each reduces to the correct model)."""
-    return params.ablation in PER_END and not params.flat
+    return params.ablation in PER_END and params.surface.curved
 
 
 def reach_margin(params, diameter):
@@ -65,7 +66,7 @@ def reach_margin(params, diameter):
     r^2 - s^2 ~ -R^2 d phi^2 sin(theta) cos(theta) d theta, so |r - s| <~ s^2 |cot theta| / (2 R) with |cot theta|
     <= tan(L) in the band: the margin is twice that at s = ``diameter``, d^2 tan(L) / R.
     """
-    if params.ablation not in ("coordinate-normal", "coordinate-normal-transported") or params.flat:
+    if params.ablation not in ("coordinate-normal", "coordinate-normal-transported") or not params.surface.curved:
         return 0.0
     return diameter * diameter * jnp.tan(params.latitude) / params.radius
 
@@ -74,7 +75,7 @@ def ablated_pair_end(pos_i, pos_j, vel_i, vel_j, d_ij, m_e, pair_mask, params, f
     """The law of an ablation seen from disk i of the (i, j) rows, broadcast over leading axes.
 
     ``normal_and_shear`` is the correct law's (overlap, touching, s_dot, v_s, m_e, params) -> (K_n delta,
-    elastic energy, F_n, F_s) (:func:`sphere_md.forces._normal_and_shear`); ``frames_*`` = (e_theta, e_phi).
+    elastic energy, F_n, F_s) (:func:`sphere_md.laws.normal_and_shear`); ``frames_*`` = (e_theta, e_phi).
 
     Returns (force_i (..., 3) the ablation's tangent force of j on i, correct_power_i (...) the power on i of the
     correct law's dissipative force, correct_energy (...) the correct elastic energy (once per row), touching
@@ -83,7 +84,7 @@ def ablated_pair_end(pos_i, pos_j, vel_i, vel_j, d_ij, m_e, pair_mask, params, f
     law_power_i (...) the power on i of the ablated law's own dissipative force (the monitor max_pair_power))
     [m g, m g^(3/2) d^(1/2), m g d].
     """
-    s, t_ij, t_ji, b = pair_geometry(pos_i, pos_j, params.radius, False)
+    s, t_ij, t_ji, b = params.surface.pair_geometry(pos_i, pos_j)
     overlap = d_ij - s
     touching = pair_mask & (overlap > 0)
     s_dot = -jnp.sum(vel_i * t_ij, -1) - jnp.sum(vel_j * t_ji, -1)

@@ -33,11 +33,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import xarray as xr
-from scipy.spatial import ConvexHull, Delaunay, cKDTree
 
 from sphere_md.forces import contact_pair_terms
+from sphere_md.io import open_sphere_md
 from sphere_md.params import LEAF_NAMES, Params, band_area, band_width, theta_bounds
-from sphere_md.space import frame_of, pair_geometry, to_embedded
 from sphere_md.state import State, make_state
 
 __all__ = [
@@ -47,9 +46,10 @@ __all__ = [
 
 # --- shared geometry ----------------------------------------------------------------------------------------
 
-_pair_geometry = jax.jit(pair_geometry, static_argnums=(3,))
-_to_embedded = jax.jit(to_embedded, static_argnums=(5,))
-_frame_of = jax.jit(frame_of)
+# one program per surface type and bucket size: the surface is a pytree argument (its radius a traced leaf)
+_pair_geometry = jax.jit(lambda surface, pos_i, pos_j: surface.pair_geometry(pos_i, pos_j))
+_embed = jax.jit(lambda surface, theta, phi, v_theta, v_phi: surface.embed(theta, phi, v_theta, v_phi))
+_frame = jax.jit(lambda surface, pos: surface.frame(pos))
 _contact_pair_terms = jax.jit(contact_pair_terms)
 
 
@@ -82,8 +82,8 @@ class _Active:
         self.diameter, self.mass = pick(state.diameter), pick(state.mass)
         self.n = self.index.size
         self.radius = float(params.radius)
-        self.flat = bool(params.flat)
-        self.pos, self.vel = _bucketed(lambda t, p, u, w: _to_embedded(t, p, u, w, self.radius, self.flat),
+        self.surface = type(params.surface)(self.radius)
+        self.pos, self.vel = _bucketed(lambda t, p, u, w: _embed(self.surface, t, p, u, w),
                                        self.theta, self.phi, self.v_theta, self.v_phi)
         theta_top, theta_bot = (float(x) for x in theta_bounds(params))
         self.theta_top, self.theta_bot = theta_top, theta_bot
@@ -100,28 +100,18 @@ class _Active:
 
     def tangent_frame(self):
         """(e_theta, e_phi) at each active disk, (n, 3) each (strip: -y_hat and x_hat)."""
-        if self.flat:
-            e_theta = np.broadcast_to(np.array([0.0, -1.0, 0.0]), self.pos.shape)
-            e_phi = np.broadcast_to(np.array([1.0, 0.0, 0.0]), self.pos.shape)
-            return e_theta, e_phi
-        return _bucketed(_frame_of, self.pos)
+        return self.frame_at(self.pos)
+
+    def frame_at(self, pos):
+        """(e_theta, e_phi) at embedded positions ``pos`` (n, 3), numpy."""
+        return _bucketed(lambda x: _frame(self.surface, x), pos)
 
 
 def _candidate_pairs(a: _Active, cutoff: float):
     """Unordered pairs (i < j, indices into the active disks) whose geodesic distance may be <= cutoff."""
     if a.n < 2:
         return np.zeros((0, 2), np.int64)
-    if a.flat:
-        period = 2 * math.pi * a.radius
-        y = a.pos[:, 1] - a.pos[:, 1].min()
-        # Periodic only along the band; the y "period" is wider than any separation plus the cutoff.
-        box_y = float(y.max()) + 2 * cutoff + 1.0
-        points = np.stack([np.mod(a.pos[:, 0], period), y], -1)
-        points[:, 0] = np.where(points[:, 0] >= period, 0.0, points[:, 0])
-        tree = cKDTree(points, boxsize=[period, box_y])
-    else:
-        tree = cKDTree(a.radius * a.pos)  # chord |R n_i - R n_j| <= arc s_ij
-    return tree.query_pairs(r=cutoff, output_type="ndarray").astype(np.int64).reshape(-1, 2)
+    return a.surface.host_close_pairs(a.pos, cutoff).astype(np.int64).reshape(-1, 2)
 
 
 def _pairs(a: _Active, cutoff: float):
@@ -131,7 +121,7 @@ def _pairs(a: _Active, cutoff: float):
     if i.size == 0:
         empty = np.zeros((0, 3))
         return i, j, np.zeros(0), empty, empty, empty
-    s, t_ij, t_ji, b = _bucketed(lambda x, y: _pair_geometry(x, y, a.radius, a.flat), a.pos[i], a.pos[j])
+    s, t_ij, t_ji, b = _bucketed(lambda x, y: _pair_geometry(a.surface, x, y), a.pos[i], a.pos[j])
     keep = s <= cutoff
     return i[keep], j[keep], s[keep], t_ij[keep], t_ji[keep], b[keep]
 
@@ -172,7 +162,7 @@ def granular_temperature(state: State, params: Params, *, n_bins: int | None = N
         n_bins = max(1, int(round(width / bin_width)))
     edges = np.linspace(a.theta_top, a.theta_bot, n_bins + 1)
     b = np.clip(np.searchsorted(edges, a.theta, side="right") - 1, 0, n_bins - 1)
-    rho = np.ones_like(a.theta) if a.flat else a.radius * np.sin(a.theta)
+    rho = a.surface.axis_lever(a.theta)
     m = a.mass
     mass_b = np.bincount(b, m, n_bins)
     inertia_b = np.bincount(b, m * rho**2, n_bins)
@@ -194,7 +184,7 @@ def granular_temperature(state: State, params: Params, *, n_bins: int | None = N
                                         "+ meridional mean)"),
             "bin_count": _da(count_b, ("bin",), "1", "active disks in the latitude bin"),
             "bin_mean_v_theta": _da(u_b, ("bin",), "sqrt(g d)", "mass-weighted mean v_theta of the bin (U_b)"),
-            "bin_angular_velocity": _da(omega_b, ("bin",), "sqrt(g / d)" if not a.flat else "sqrt(g d)",
+            "bin_angular_velocity": _da(omega_b, ("bin",), a.surface.angular_velocity_units,
                                         "L_z / I_z of the bin (Omega_b; strip: mean v_x)"),
             "bin_temperature": _da(temp_b, ("bin",), "m g d", "fluctuation KE per disk in the bin"),
             "dv_theta": _particle(a, dv_theta, "sqrt(g d)", "v_theta minus the local mean flow"),
@@ -243,9 +233,7 @@ def coordination(state: State, params: Params) -> xr.Dataset:
 def _accessible_band(a: _Active, margin: float):
     """(lo, hi) of the coordinate the centres are uniform in: z = cos(theta) on the sphere, y on the strip."""
     top, bot = a.theta_top + margin / a.radius, a.theta_bot - margin / a.radius
-    if a.flat:
-        return a.radius * (np.pi / 2 - bot), a.radius * (np.pi / 2 - top)
-    return math.cos(bot), math.cos(top)
+    return a.surface.host_uniform_level(bot), a.surface.host_uniform_level(top)
 
 
 def _circle_inside(a: _Active, s, lo, hi):
@@ -256,12 +244,7 @@ def _circle_inside(a: _Active, s, lo, hi):
     l, h = (lo|hi - cos(alpha) z_i) / (sin(alpha) rho_i); the full circle has length 2 pi R sin(alpha).
     Strip: y = y_i + s cos(psi), full length 2 pi s.  ``s`` broadcasts against the disks (axis 0).
     """
-    if a.flat:
-        centre, spread, full = a.pos[:, 1][:, None], s, 2 * np.pi * s
-    else:
-        alpha = s / a.radius
-        z, rho = np.cos(a.theta)[:, None], np.sin(a.theta)[:, None]
-        centre, spread, full = np.cos(alpha) * z, np.sin(alpha) * rho, 2 * np.pi * a.radius * np.sin(alpha)
+    centre, spread, full = a.surface.host_circle_levels(a.theta[:, None], s)
     with np.errstate(invalid="ignore", divide="ignore"):
         low = np.clip((lo - centre) / spread, -1.0, 1.0)
         high = np.clip((hi - centre) / spread, -1.0, 1.0)
@@ -293,7 +276,7 @@ def pair_correlation(state: State, params: Params, *, s_max: float = 5.0, bin_wi
     i, j, s, *_ = _pairs(a, s_max)
     counts = 2.0 * np.histogram(s, edges)[0]
     lo, hi = _accessible_band(a, margin)
-    area = (2 * np.pi * a.radius * (hi - lo)) if a.flat else (2 * np.pi * a.radius**2 * (hi - lo))
+    area = a.surface.host_level_area(lo, hi)
     nodes, weights = np.polynomial.legendre.leggauss(quadrature)
     half = 0.5 * np.diff(edges)
     mids = 0.5 * (edges[1:] + edges[:-1])
@@ -345,7 +328,7 @@ def bond_order(state: State, params: Params, *, neighbor_factor: float = 1.25, w
     if neighbors == "voronoi":
         i, j = _delaunay_edges(a).T
         if i.size:
-            _, t_ij, t_ji, _ = _bucketed(lambda x, y: _pair_geometry(x, y, a.radius, a.flat), a.pos[i], a.pos[j])
+            _, t_ij, t_ji, _ = _bucketed(lambda x, y: _pair_geometry(a.surface, x, y), a.pos[i], a.pos[j])
         else:
             t_ij = t_ji = np.zeros((0, 3))
     elif neighbors == "cutoff":
@@ -387,19 +370,7 @@ def _delaunay_edges(a: _Active):
     """
     if a.n < 4:
         return np.zeros((0, 2), np.int64)
-    if a.flat:
-        period = 2 * math.pi * a.radius
-        xy = a.pos[:, :2]
-        images = np.concatenate([xy - [period, 0.0], xy, xy + [period, 0.0]])
-        simplices = Delaunay(images).simplices
-    else:
-        simplices = ConvexHull(a.pos).simplices
-    edges = np.concatenate([simplices[:, [0, 1]], simplices[:, [1, 2]], simplices[:, [0, 2]]])
-    if a.flat:
-        # Keep edges touching the central copy, identify images with their disk.
-        central = (edges >= a.n) & (edges < 2 * a.n)
-        edges = edges[central.any(axis=1)] % a.n
-    edges = np.sort(edges, axis=1)
+    edges = np.sort(a.surface.host_delaunay_edges(a.pos), axis=1)
     return np.unique(edges[edges[:, 0] != edges[:, 1]], axis=0).astype(np.int64).reshape(-1, 2)
 
 
@@ -447,7 +418,7 @@ def contact_stress(state: State, params: Params, *, area: float | None = None) -
     f is the force of disk i on disk j and l = s_ij t the branch vector from i to j (length the geodesic
     distance), both taken at the contact's geodesic midpoint m = (n_i + n_j) / |n_i + n_j| and written on the
     frame (e_theta, e_phi) at m: there t = (n_j - n_i) / |n_j - n_i| and, with the law's normal force F_n
-    (repulsive > 0) and shear force F_s b on i (:func:`sphere_md.forces.contact_pair_terms`, its b the
+    (repulsive > 0) and shear force F_s b on i (:func:`sphere_md.laws.contact_pair_terms`, its b the
     great-circle normal, the same at i, m and j), f = F_n t - F_s b.  Summing components across contacts is
     meaningful because rotations about z (the band's symmetry) carry one such frame to another; the tensor is
     not symmetric when shear forces act (no disk spin balances their torque).  On the strip the frame is
@@ -465,14 +436,7 @@ def contact_stress(state: State, params: Params, *, area: float | None = None) -
                             a.diameter[i], a.diameter[j], a.mass[i], a.mass[j], np.ones(i.shape, bool))
         normal = -np.sum(force_i * t_ij, -1)
         shear = np.sum(force_i * b, -1)
-        if a.flat:
-            t_mid = t_ij
-            e_theta, e_phi = (np.broadcast_to(np.array(v), t_ij.shape) for v in ([0.0, -1.0, 0.0], [1.0, 0.0, 0.0]))
-        else:
-            chord = a.pos[j] - a.pos[i]
-            t_mid = chord / np.linalg.norm(chord, axis=-1, keepdims=True)
-            mid = a.pos[i] + a.pos[j]
-            e_theta, e_phi = _bucketed(_frame_of, mid / np.linalg.norm(mid, axis=-1, keepdims=True))
+        t_mid, e_theta, e_phi = a.surface.host_contact_frame(a.pos[i], a.pos[j], t_ij, a.frame_at)
         f = normal[:, None] * t_mid - shear[:, None] * b
         l_vec = s[:, None] * t_mid
         basis = np.stack([e_theta, e_phi], axis=1)  # (contacts, 2, 3)
@@ -493,7 +457,6 @@ def contact_stress(state: State, params: Params, *, area: float | None = None) -
 def _dataset(ds_or_path) -> xr.Dataset:
     if isinstance(ds_or_path, xr.Dataset):
         return ds_or_path
-    from sphere_md.io import open_sphere_md
 
     return open_sphere_md(os.fspath(ds_or_path))
 

@@ -38,7 +38,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from sphere_md.params import Params
+from sphere_md.integrators import get_integrator
+from sphere_md.params import Params, pair_contact_time
+from sphere_md.sensitivity import finite_difference, objective_replicas, sensitivity
 from sphere_md.simulation import initial_carry, scan_records
 from sphere_md.state import State, make_state
 
@@ -62,7 +64,6 @@ def collision_steps(params: Params, dt: float, speed: float = 1.0, gap: float = 
     The contact time is that of ``params`` with gamma_n capped at 0.9 omega0 (kept underdamped), so one
     number of steps serves every gamma_n up to ``params.gamma_n`` (the contact lasts longer as gamma_n grows).
     """
-    from sphere_md.params import pair_contact_time
 
     omega0 = math.sqrt(2.0 * float(params.k_n))
     capped = params.replace(gamma_n=min(float(params.gamma_n), 0.9 * omega0))
@@ -78,7 +79,6 @@ def simulated_restitution(params: Params, state: State, *, dt: float = 1e-4, ste
     carry = initial_carry(state, params, integrator)
     carry, _ = scan_records(carry, params, jnp.asarray(dt, state.theta.dtype), jnp.asarray(0.0, state.theta.dtype),
                             integrator=integrator, n_records=1, record_every=steps, guards=False)
-    from sphere_md.integrators import get_integrator
 
     final = get_integrator(integrator).to_state(carry.integrator, params)
     return (final.v_phi[1] - final.v_phi[0]) / (state.v_phi[0] - state.v_phi[1])
@@ -206,8 +206,6 @@ def calibrate_steady_ke(params: Params, states: State, target: float, *, names=(
     driven bed, so the windowed descent drifts; the finite-difference gradient is the robust choice there.
     """
     import optax
-
-    from sphere_md.sensitivity import finite_difference, objective_replicas, sensitivity
 
     names = tuple(names)
     u = jnp.log(jnp.asarray([float(getattr(params, k)) for k in names], jnp.float64))

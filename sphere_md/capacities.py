@@ -134,8 +134,8 @@ def run_capacities(params: Params, state, skin: float) -> dict:
     pairs = min(n * (hexagonal_neighbors(cutoff / min_distance) + DISORDER_MARGIN) // 2, n * row // 2 + 1)
 
     radius = _min(params.radius)
-    flat = bool(params.flat)
-    if planar(d_max + contact_skin, min_distance, None if flat else radius):
+    surface = params.surface
+    if planar(d_max + contact_skin, min_distance, radius if surface.curved else None):
         contacts = 3 * n
     else:
         contacts = n * row_bound(d_max + contact_skin, min_distance) // 2
@@ -147,7 +147,8 @@ def run_capacities(params: Params, state, skin: float) -> dict:
     r_max = _max(params.radius)
     across = 2.0 * r_max * _max(params.latitude) / grid[0]
     around = 2.0 * math.pi * r_max / grid[1]
-    parallel = 2 * math.pi * r_max * (1.0 if flat else math.cos(_min(params.latitude)))
+    # the longest parallel a wall can be (the top one of the widest band; every level alike on the strip)
+    parallel = float(type(surface)(r_max).parallel_length(math.pi / 2 - _min(params.latitude)))
     cell = min(cell_bound(across, around, min_distance), n_slots)
 
     width = d_max / 2 + contact_skin + _max(np.abs(np.asarray(params.drive_amplitude)))
@@ -165,7 +166,7 @@ def overlap_bound(params: Params, state) -> float:
     speed2 = np.asarray(state.v_theta) ** 2 + np.asarray(state.v_phi) ** 2
     v0 = float(np.sqrt(np.max(np.where(active, speed2, 0.0), initial=0.0)))
     r, lat = _max(params.radius), _max(params.latitude)
-    height = 2 * r * lat if params.flat else 2 * r * math.sin(lat)
+    height = float(type(params.surface)(r).zone_height(lat))
     drive = 2 * math.pi * _max(np.abs(np.asarray(params.drive_frequency) * np.asarray(params.drive_amplitude)))
     v = math.sqrt(v0 * v0 + 2 * _max(params.gravity) * height) + drive
     mass = float(np.max(np.where(active, np.asarray(state.mass), 0.0), initial=1.0))

@@ -8,7 +8,7 @@ U(r) = epsilon / alpha (1 - r / sigma)^alpha for r < sigma, so with sigma = d
   linear law (the paper's):  alpha = 2,   epsilon = K_n d^2    ->  U = K_n delta^2 / 2
   hertz law:                 alpha = 5/2, epsilon = K_n d^(5/2) ->  U = 2 K_n delta^(5/2) / 5
 
-with delta = d - s the overlap, exactly the energies of :func:`sphere_md.forces.contact_pair_terms`.
+with delta = d - s the overlap, exactly the energies of :func:`sphere_md.laws.contact_pair_terms`.
 The force follows from the coordinate gradient with the sphere's metric diag(R^2, R^2 sin^2 theta):
 F_theta = -(1/R) dU/dtheta, F_phi = -(1/(R sin theta)) dU/dphi (on the strip, where theta = pi/2 - y/R and
 phi = x/R, the same formula with sin theta replaced by 1).
@@ -23,19 +23,18 @@ import jax
 import jax.numpy as jnp
 
 from sphere_md.params import Params
-from sphere_md.space import sphere_space, strip_space
 
 
 def contact_energy_fn(params: Params, diameter=1.0):
     """U(R) for positions R of shape (N, 2) = (theta, phi): the elastic disk-disk energy, a jax-md pair energy.
 
-    Uses ``params.k_n``, ``params.radius``, ``params.flat`` and ``params.contact_law``; every pair (i < j)
+    Uses ``params.k_n``, ``params.surface`` and ``params.contact_law``; every pair (i < j)
     counted once.  The metric is ``jax_md.space.metric`` of the sphere's (or strip's) displacement_fn, so
     distances are the geodesic ones.
     """
     from jax_md import energy, smap, space
 
-    displacement_fn, _ = (strip_space if params.flat else sphere_space)(params.radius)
+    displacement_fn, _ = params.surface.space()
     metric = space.metric(displacement_fn)
     k_n = jnp.asarray(params.k_n)
     # alpha as an array: soft_sphere reads alpha.dtype (a Python float has none).
@@ -54,7 +53,7 @@ def contact_force_fn(params: Params, diameter=1.0):
 
     def force_fn(R):
         g = grad_fn(R)
-        sin_theta = jnp.ones_like(R[:, 0]) if params.flat else jnp.sin(R[:, 0])
-        return -jnp.stack([g[:, 0] / params.radius, g[:, 1] / (params.radius * sin_theta)], -1)
+        h_theta, h_phi = params.surface.lame_coefficients(R[:, 0])
+        return -jnp.stack([g[:, 0] / h_theta, g[:, 1] / h_phi], -1)
 
     return force_fn

@@ -48,7 +48,7 @@ from sphere_md.initial import (
     random_state,
 )
 from sphere_md.integrators import get_integrator
-from sphere_md.io import FORMAT_NAME, SERIES_ATTRS, attr_value, library_versions, params_attrs
+from sphere_md.io import FORMAT_NAME, SERIES_ATTRS, FileFormatError, attr_value, library_versions, params_attrs
 from sphere_md.params import LEAF_NAMES, Params
 from sphere_md.simulation import (
     DEFAULT_SKIN,
@@ -60,14 +60,13 @@ from sphere_md.simulation import (
     choose_chunk,
     initial_carry,
     observe,
-    overflowed,
     regrow_neighbors,
     resolve_pairs,
     scan_records,
     spring_slots_of,
+    until_fits,
     without_neighbors,
 )
-from sphere_md.space import to_embedded
 from sphere_md.state import State
 from sphere_md.validation import (
     InputError,
@@ -126,7 +125,7 @@ def _initial_members(states: State, params: Params, integrator: str, t0, neighbo
 
 @jax.jit
 def _embedded_members(states: State, params: Params):
-    return jax.vmap(lambda s, p: to_embedded(s.theta, s.phi, s.v_theta, s.v_phi, p.radius, p.flat)[0])(states, params)
+    return jax.vmap(lambda s, p: p.surface.embed(s.theta, s.phi, s.v_theta, s.v_phi)[0])(states, params)
 
 
 # ------------------------------------------------------------------------------------------------- sharding
@@ -389,12 +388,10 @@ def simulate_members(params: Params, states: State | None, *, steps: int, dt: fl
     # traced: every run length shares one program; the last record closes at the last step (sphere_md.records)
     stop_step = jnp.asarray(steps)
     while done_records < n_records:
-        before = dev_carry
-        dev_carry, recorded = advance_members(before, dev_params, dt_arr, t0_arr, stop_step, **options)
-        while overflowed(dev_carry):
-            # Redo the chunk, every member, from its start with a larger shared list: no contact is dropped.
-            before = place(regrow_neighbors(before, dev_carry, dev_params, integrator, batched=True))
-            dev_carry, recorded = advance_members(before, dev_params, dt_arr, t0_arr, stop_step, **options)
+        # an overflow redoes the chunk, every member, from its start with a larger shared list
+        _, (dev_carry, recorded), _ = until_fits(
+            lambda start: advance_members(start, dev_params, dt_arr, t0_arr, stop_step, **options), dev_carry,
+            lambda start, out: place(regrow_neighbors(start, out[0], dev_params, integrator, batched=True)))
         recorded = _to_host(recorded, n_members)
         steps_of_records = all_steps[done_records + 1:done_records + 1 + chunk]
         for k in series_names:
@@ -595,7 +592,6 @@ def resume_sweep(ds: xr.Dataset, *, callback=None, shard: bool = True, attrs: di
     result equals the uninterrupted sweep's (same machine and precision).  FileFormatError if ``ds`` is
     not a resumable sweep file or its checkpoint does not fit its own options.
     """
-    from sphere_md.io import FileFormatError
 
     ckpt.check_resumable(ds, "sweep", where)
     missing = [k for k in _SWEEP_RUN_ATTRS if k not in ds.attrs]

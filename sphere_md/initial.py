@@ -35,6 +35,7 @@ import jax.numpy as jnp
 import numpy as np
 from scipy.spatial import cKDTree
 
+from sphere_md.inputs import check_int, check_range
 from sphere_md.params import Params
 from sphere_md.state import State, make_state
 
@@ -55,7 +56,7 @@ def area_fraction(params: Params, n: int, diameter=1.0) -> float:
     ``diameter``: one diameter for all ``n`` disks (N pi d^2 / 4), or an array of the ``n`` diameters [d].
     """
     radius, lat = float(params.radius), float(params.latitude)
-    area = 2 * math.pi * radius * 2 * radius * lat if params.flat else 4 * math.pi * radius**2 * math.sin(lat)
+    area = float(type(params.surface)(radius).zone_area(lat))
     if np.ndim(diameter) == 0:
         return n * math.pi * float(diameter)**2 / 4 / area
     d = np.asarray(diameter, np.float64)
@@ -71,8 +72,6 @@ def bidisperse_diameters(n: int, d1: float, d2: float, fraction_small: float, rn
     is a random permutation drawn from ``rng``.  ``d1`` and ``d2`` must be positive, ``fraction_small`` in
     [0, 1] (the name follows the usual choice d1 < d2; the function does not require it).
     """
-    from sphere_md.validation import check_int, check_range
-
     n = check_int("n", n, 0)
     d1 = check_range("d1", d1, 0.0, None, low_open=True)
     d2 = check_range("d2", d2, 0.0, None, low_open=True)
@@ -95,100 +94,6 @@ def _diameters(n: int, diameter):
     if n and np.all(d == d[0]):
         return float(d[0]), None
     return None, d
-
-
-class _SphereBand:
-    """Unit normals n (N, 3) of centres in the band |theta - pi/2| <= half (scalar or per disk); arcs in d."""
-
-    def __init__(self, radius, half):
-        self.radius = radius
-        if np.ndim(half) == 0:
-            self.z_lo, self.z_hi = math.cos(np.pi / 2 + half), math.cos(np.pi / 2 - half)
-        else:  # one bound per disk (polydisperse: margin d_i / 2R)
-            self.z_lo, self.z_hi = np.cos(np.pi / 2 + half), np.cos(np.pi / 2 - half)
-
-    def points(self, theta, phi):
-        return np.stack([np.sin(theta) * np.cos(phi), np.sin(theta) * np.sin(phi), np.cos(theta)], -1)
-
-    def chart(self, x):
-        return np.arctan2(np.hypot(x[:, 0], x[:, 1]), x[:, 2]), np.mod(np.arctan2(x[:, 1], x[:, 0]), 2 * np.pi)
-
-    def chord_points(self, x):
-        return self.radius * x
-
-    def pairs(self, x, i, j):
-        """Geodesic distance s and unit tangents t_ij (at i, to j), t_ji (at j, to i) of the pairs."""
-        cross = np.cross(x[i], x[j])
-        sin_a = np.sqrt(np.sum(cross * cross, -1))
-        s = self.radius * np.arctan2(sin_a, np.sum(x[i] * x[j], -1))
-        b = cross / np.maximum(sin_a, 1e-300)[:, None]
-        return s, np.cross(b, x[i]), np.cross(x[j], b)
-
-    def move(self, x, v, dt):
-        """x += v dt along the tangent plane (renormalised), clipped into the band; v kept tangent."""
-        x = x + (dt / self.radius) * v
-        x /= np.linalg.norm(x, axis=-1, keepdims=True)
-        z = np.clip(x[:, 2], self.z_lo, self.z_hi)
-        out = z != x[:, 2]
-        if np.any(out):
-            scale = np.sqrt(np.maximum(1 - z[out] ** 2, 0.0)) / np.hypot(x[out, 0], x[out, 1])
-            x[out, 0] *= scale
-            x[out, 1] *= scale
-            x[out, 2] = z[out]
-            v[out] -= np.sum(v[out] * _meridian(x[out]), -1, keepdims=True) * _meridian(x[out])
-        v -= np.sum(v * x, -1, keepdims=True) * x
-        return x, v
-
-    def displacement(self, x, ref):
-        return self.radius * np.linalg.norm(x - ref, axis=-1)
-
-
-def _meridian(x):
-    """Unit e_theta at unit normals x (away from the poles)."""
-    rho = np.hypot(x[:, 0], x[:, 1])
-    return np.stack([x[:, 2] * x[:, 0] / rho, x[:, 2] * x[:, 1] / rho, -rho], -1)
-
-
-class _StripBand:
-    """Points (x, y) of the strip, x periodic with period 2 pi R, |y| <= R half (half: scalar or per disk); in d."""
-
-    def __init__(self, radius, half):
-        self.radius = radius
-        self.period = 2 * np.pi * radius
-        self.y_max = radius * half
-
-    def points(self, theta, phi):
-        return np.stack([self.radius * phi, self.radius * (np.pi / 2 - theta)], -1)
-
-    def chart(self, x):
-        return np.pi / 2 - x[:, 1] / self.radius, np.mod(x[:, 0] / self.radius, 2 * np.pi)
-
-    def chord_points(self, x):
-        # The strip wrapped on a cylinder of radius R: chord <= arc along x, exact across.
-        angle = x[:, 0] / self.radius
-        return np.stack([self.radius * np.cos(angle), self.radius * np.sin(angle), x[:, 1]], -1)
-
-    def pairs(self, x, i, j):
-        delta = x[j] - x[i]
-        delta[:, 0] -= self.period * np.round(delta[:, 0] / self.period)
-        s = np.hypot(delta[:, 0], delta[:, 1])
-        t = delta / np.maximum(s, 1e-300)[:, None]
-        return s, t, -t
-
-    def move(self, x, v, dt):
-        x = x + dt * v
-        x[:, 0] = np.mod(x[:, 0], self.period)
-        out = np.abs(x[:, 1]) > self.y_max
-        if np.any(out):
-            y_max = self.y_max if np.ndim(self.y_max) == 0 else self.y_max[out]
-            x[out, 1] = np.clip(x[out, 1], -y_max, y_max)
-            v[out, 1] = 0.0
-        return x, v
-
-    def displacement(self, x, ref):
-        delta = x - ref
-        delta[:, 0] -= self.period * np.round(delta[:, 0] / self.period)
-        return np.hypot(delta[:, 0], delta[:, 1])
 
 
 def _relax(band, x, diameter, max_iterations=_MAX_ITERATIONS):
@@ -247,7 +152,7 @@ def place_disks(params: Params, n: int, rng: np.random.Generator, diameter=1.0,
     ``diameter`` [d]: one number for all disks, or an (n,) array of per-disk diameters.  Every centre ends at
     least d_i / 2 inside the band and every pair at least (d_i + d_j) / 2 apart (geodesic distance).
     """
-    radius, lat, flat = float(params.radius), float(params.latitude), bool(params.flat)
+    radius, lat = float(params.radius), float(params.latitude)
     scalar, per_disk = _diameters(n, diameter)
     sizes = scalar if per_disk is None else per_disk
     fraction = area_fraction(params, n, sizes)
@@ -263,14 +168,11 @@ def place_disks(params: Params, n: int, rng: np.random.Generator, diameter=1.0,
         d_max = float(np.max(sizes))
         raise PlacementError(f"the band ({2 * radius * lat:.3g} d wide) is narrower than one disk diameter ({d_max:g})")
     theta_lo, theta_hi = np.pi / 2 - half, np.pi / 2 + half
-    if flat:
-        theta = np.pi / 2 - rng.uniform(-half, half, n)
-    else:
-        theta = np.arccos(rng.uniform(np.cos(theta_hi), np.cos(theta_lo), n))
+    band = type(params.surface)(radius).placement_region(half)
+    theta = band.sample_theta(rng, half, n)
     phi = rng.uniform(0.0, 2 * np.pi, n)
     if n < 2:
         return theta, phi
-    band = _StripBand(radius, half) if flat else _SphereBand(radius, half)
     x = _relax(band, band.points(theta, phi), sizes)
     if x is None:
         raise PlacementError(f"could not place {n} disks without overlap (area fraction {fraction:.3f}); "
@@ -285,7 +187,7 @@ def random_velocities(params: Params, theta, rng: np.random.Generator, speed: fl
     angle = rng.uniform(0.0, 2 * np.pi, n)
     v_theta, v_phi = speed * np.cos(angle), speed * np.sin(angle)
     if zero_momentum and n > 1:
-        lever = np.ones(n) if params.flat else float(params.radius) * np.sin(theta)
+        lever = type(params.surface)(float(params.radius)).axis_lever(np.asarray(theta, np.float64))
         omega = np.sum(lever * v_phi) / np.sum(lever**2)
         v_phi = v_phi - omega * lever
         rms = np.sqrt(np.mean(v_theta**2 + v_phi**2))

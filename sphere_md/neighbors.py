@@ -69,7 +69,7 @@ permutation as a contact list's, the springs gathered into it and back each step
 The wall list (the run loop's wall law).  The contact list's build also lists the disks within d_i / 2 + s of a
 parallel (the driven bottom one widened by the drive amplitude |A|), ascending, in ``wall_capacity`` slots
 (:func:`wall_table`), and :func:`sphere_md.forces.interactions` runs the wall law over them alone
-(:func:`sphere_md.forces.listed_wall_terms`).  A wall gap R (theta - theta_top) or R (theta_bot + A sin(2 pi f t) /
+(:func:`sphere_md.boundaries.listed_wall_terms`).  A wall gap R (theta - theta_top) or R (theta_bot + A sin(2 pi f t) /
 R - theta) moves by at most the distance the disk moves along the sphere (on the strip, y) plus |A| for the
 drive, so under invariant (1) every disk that touches a wall at a force evaluation is listed; the margin s is
 twice the bound.  Too few slots are flagged like the other capacities.
@@ -83,7 +83,7 @@ Units: lengths in disk diameters d, positions as in :mod:`sphere_md.space` (unit
 (x, y, 0) on the strip).
 
 The pair loop over a list is :func:`neighbor_pairs`; :func:`sphere_md.forces.interactions` calls it when
-given ``neighbors=`` (and :func:`sphere_md.forces.all_pairs` otherwise), so every integrator and the
+given ``neighbors=`` (and :func:`sphere_md.pair_loops.all_pairs` otherwise), so every integrator and the
 recording share one force evaluation.
 """
 
@@ -99,9 +99,10 @@ import numpy as np
 
 from sphere_md._pytree import dataclass, static_field
 from sphere_md.ablations import ablated_pair_end, reach_margin
-from sphere_md.forces import _deepest, _normal_and_shear, contact_pair_forces, near_walls, no_ablation, pair_constants
-from sphere_md.params import Params, theta_bounds
-from sphere_md.space import arctan2
+from sphere_md.boundaries import near_walls
+from sphere_md.laws import contact_pair_forces, normal_and_shear, pair_constants
+from sphere_md.pair_loops import deepest, no_ablation
+from sphere_md.params import LEAF_NAMES, Params, theta_bounds
 
 # Cells are made this much wider than the cutoff, so that round-off in the cell index (float32 theta, phi)
 # can never separate a pair closer than the cutoff by two cells.
@@ -213,7 +214,7 @@ def contact_table(pair_i, pair_j, pos, active, diameter, mass, params: Params, s
     The pairs of (pair_i, pair_j) whose geodesic distance (by the monotone chord test, widened by round-off) is
     below d_ij + skin, both disks active, compacted in row order into ``capacity`` slots padded with N and then
     interleaved (:func:`interleaved_slot`: the scatter of the forces onto the first disks runs 3.5x faster); the
-    deepest pair's disk is still the half list's (:func:`sphere_md.forces._deepest` takes the smallest first disk
+    deepest pair's disk is still the half list's (:func:`sphere_md.pair_loops.deepest` takes the smallest first disk
     among the deepest pairs); ``count`` is the number of such pairs (more than ``capacity``: the excess is dropped
     and the caller flags an overflow).  The table keeps ``pos`` as its reference: it holds every contact while each
     disk stays within skin / 2 of it, provided the half list held every pair closer than d_max + skin at ``pos``
@@ -359,18 +360,12 @@ def _aligned(slots: int) -> int:
     return -(-slots // SLOT_ALIGNMENT) * SLOT_ALIGNMENT
 
 
-def _chart_margin_sin(params: Params, cutoff):
-    """sin(theta_min') with theta_min' = theta_top - cutoff / R (clamped at the pole): the chart's phi scale."""
-    theta_top, _ = theta_bounds(params)
-    return jnp.sin(jnp.clip(theta_top - cutoff / params.radius, 0.0, jnp.pi / 2))
-
-
 def _chart_extents(params: Params, cutoff):
     """Chart lengths of the band [d]: across (2 R L) and around (2 pi R sin(theta_min'), strip 2 pi R)."""
+    theta_top, _ = theta_bounds(params)
     across = 2.0 * params.radius * params.latitude
-    around = 2.0 * jnp.pi * params.radius
-    if not params.flat:
-        around = around * _chart_margin_sin(params, cutoff)
+    # the parallel nearest the pole the cells reach: the narrowest cells (every level alike on the strip)
+    around = params.surface.parallel_length(jnp.clip(theta_top - cutoff / params.radius, 0.0, jnp.pi / 2))
     return across, around
 
 
@@ -403,14 +398,7 @@ def _cell_coordinates(pos, params: Params, grid):
     """Integer cell coordinates (ix across, iy around) of each disk, each (N,) int32."""
     nx, ny = grid
     theta_top, theta_bot = theta_bounds(params)
-    if params.flat:
-        theta = jnp.pi / 2 - pos[..., 1] / params.radius
-        phi = pos[..., 0] / params.radius
-    else:
-        # the vectorised arctan2 (angles_of keeps jnp.arctan2, a scalar library call on XLA's CPU backend): a
-        # cell index may differ in the last ulp at a cell boundary, which _CELL_SAFETY covers
-        rho = jnp.sqrt(pos[..., 0] * pos[..., 0] + pos[..., 1] * pos[..., 1])
-        theta, phi = arctan2(rho, pos[..., 2]), arctan2(pos[..., 1], pos[..., 0])
+    theta, phi = params.surface.cell_angles(pos)
     fx = (theta - theta_top) / (theta_bot - theta_top)
     fy = jnp.mod(phi, 2 * jnp.pi) / (2 * jnp.pi)
     ix = jnp.clip(jnp.floor(fx * nx), 0, nx - 1).astype(jnp.int32)
@@ -480,24 +468,12 @@ def _chord_threshold(params: Params, distance, dtype, widen: bool = True):
     error of a squared chord of nearby points is ~ eps R / distance): outward when ``widen`` (a neighbour is
     never lost to rounding), inward otherwise (a rebuild is never missed).
     """
-    eps = float(jnp.finfo(dtype).eps)
-    sign = 1.0 if widen else -1.0
-    if params.flat:
-        return distance * distance * (1.0 + sign * 64 * eps)
-    half_angle = jnp.minimum(0.5 * distance / params.radius, 0.5 * jnp.pi)
-    chord = 2.0 * jnp.sin(half_angle)
-    tolerance = 64 * eps * jnp.maximum(1.0, params.radius / distance)
-    return jnp.where(half_angle >= 0.5 * jnp.pi, 5.0 if widen else 4.0, chord * chord * (1.0 + sign * tolerance))
+    return params.surface.chord_threshold(distance, dtype, widen)
 
 
 def _squared_chord(pos_i, pos_j, params: Params):
     """|n_i - n_j|^2 on the sphere; on the strip the squared minimum-image distance (x periodic) [d^2 there]."""
-    delta = pos_j - pos_i
-    if params.flat:
-        period = 2 * jnp.pi * params.radius
-        dx = delta[..., 0] - period * jnp.round(delta[..., 0] / period)
-        return dx * dx + delta[..., 1] * delta[..., 1]
-    return jnp.sum(delta * delta, axis=-1)
+    return params.surface.squared_chord(pos_i, pos_j)
 
 
 def _close_candidates(pos, active, params: Params, grid, cell_capacity, cutoff):
@@ -717,15 +693,13 @@ def check_step(nbrs: NeighborList, before, after, active, params: Params) -> Nei
     moved2 = jnp.where(active, _squared_chord(reference, after, params), 0.0)
     limit2 = _chord_threshold(params, REBUILD_FRACTION * skin, after.dtype, widen=False)
     step2 = jnp.where(active, _squared_chord(before, after, params), 0.0)
-    scale = 1.0 if params.flat else params.radius
-    step = scale * jnp.sqrt(jnp.max(step2, initial=0.0))
+    step = params.surface.chord_scale * jnp.sqrt(jnp.max(step2, initial=0.0))
     return dataclasses.replace(nbrs, overflow=nbrs.overflow | jnp.any(moved2 > limit2),
                                max_step=jnp.maximum(nbrs.max_step, step.astype(nbrs.max_step.dtype)))
 
 
 def _ensemble_params(params: Params, members: int) -> Params:
     """params with every leaf broadcast to (members,), for vmapping over members."""
-    from sphere_md.params import LEAF_NAMES
 
     changes = {k: jnp.broadcast_to(jnp.asarray(getattr(params, k)), (members,)) for k in LEAF_NAMES}
     return dataclasses.replace(params, **changes)
@@ -891,11 +865,11 @@ def capacity_of(nbrs: NeighborList | None):
 # --- the pair loop over the list -------------------------------------------------------------------------
 
 def neighbor_pairs(pos, vel, active, diameter, mass, params: Params, idx, frames=None, spin=None):
-    """The pair loop over a neighbor list: the same outputs as :func:`sphere_md.forces.all_pairs`.
+    """The pair loop over a neighbor list: the same outputs as :func:`sphere_md.pair_loops.all_pairs`.
 
     ``idx`` is a :class:`NeighborList` (its half list ``pair_i``, ``pair_j`` is used) or a dense symmetric
     (N, K) index array with fill value N (its half list is then made here, with N K slots).  Each unordered pair
-    is evaluated once by :func:`sphere_md.forces.contact_pair_forces`; the two disks' forces are summed
+    is evaluated once by :func:`sphere_md.laws.contact_pair_forces`; the two disks' forces are summed
     per disk by scatter-adds, and the pair's dissipative power comes out whole (no partner lookup).  The
     per-pair constants come from the list's :class:`PairTable` when it has one (the run loop's), else they
     are made here.
@@ -941,7 +915,7 @@ def neighbor_pairs(pos, vel, active, diameter, mass, params: Params, idx, frames
     # Both ends scattered into one buffer (i, then j): 0.30 against 0.44 ms for two segment sums and their sum at
     # N = 16 000 (one zero-filled (N, 3) buffer and one pass over it fewer).
     force = jnp.zeros((n,) + force_i.shape[1:], force_i.dtype).at[i].add(force_i).at[j].add(force_j)
-    out = (force, -jnp.sum(power), jnp.sum(energy), jnp.sum(touching), _deepest(ratio, n, i),
+    out = (force, -jnp.sum(power), jnp.sum(energy), jnp.sum(touching), deepest(ratio, n, i),
            jnp.max(jnp.where(pair_mask, power, 0.0), initial=0.0), no_ablation(pos))
     if spin is None:
         return out
@@ -955,14 +929,14 @@ def neighbor_pairs(pos, vel, active, diameter, mass, params: Params, idx, frames
 
 def _ablated_pairs(pos, vel, params: Params, table, i, j, pair_mask, frames_i, frames_j, n):
     """:func:`neighbor_pairs` for an ablation evaluated from each end: the law once from i and once from j
-    (:func:`sphere_md.ablations.ablated_pair_end`); the outputs of :func:`sphere_md.forces.all_pairs`."""
+    (:func:`sphere_md.ablations.ablated_pair_end`); the outputs of :func:`sphere_md.pair_loops.all_pairs`."""
     constants = (table.contact_diameter, table.effective_mass)
     end_i = ablated_pair_end(pos[i], pos[j], vel[i], vel[j], *constants, pair_mask, params, frames_i, frames_j,
-                             _normal_and_shear)
+                             normal_and_shear)
     end_j = ablated_pair_end(pos[j], pos[i], vel[j], vel[i], *constants, pair_mask, params, frames_j, frames_i,
-                             _normal_and_shear)
+                             normal_and_shear)
     force = jnp.zeros((n, 3), pos.dtype).at[i].add(end_i[0]).at[j].add(end_j[0])
     radial = jnp.zeros((n,), pos.dtype).at[i].add(end_i[6]).at[j].add(end_j[6])
     law_power = jnp.where(pair_mask, end_i[7] + end_j[7], 0.0)
-    return (force, -jnp.sum(end_i[1] + end_j[1]), jnp.sum(end_i[2]), jnp.sum(end_i[3]), _deepest(end_i[4], n, i),
+    return (force, -jnp.sum(end_i[1] + end_j[1]), jnp.sum(end_i[2]), jnp.sum(end_i[3]), deepest(end_i[4], n, i),
             jnp.max(law_power, initial=0.0), (jnp.sum(end_i[5] + end_j[5]), radial))

@@ -27,9 +27,7 @@ def kinetic_energy(state: State):
 
 
 def _lever_arm(state: State, params: Params):
-    if params.flat:
-        return jnp.ones_like(state.theta)
-    return params.radius * jnp.sin(state.theta)
+    return params.surface.axis_lever(state.theta)
 
 
 def angular_momentum_z(state: State, params: Params):

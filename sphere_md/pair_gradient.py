@@ -1,15 +1,15 @@
 """A memory-lean reverse-mode derivative of the all-pairs loop (``Params(pair_backward="blocked")``).
 
-JAX's own transpose of :func:`sphere_md.forces.all_pairs` keeps every (N, N) and (N, N, 3) intermediate of
+JAX's own transpose of :func:`sphere_md.pair_loops.all_pairs` keeps every (N, N) and (N, N, 3) intermediate of
 the contact law (geometry, unit vectors, forces, masks) until the backward pass of that step: at N = 100 in
 float64 about 4.5 MiB per step, three times the whole forward run.  This module gives the same loop a
 ``jax.custom_vjp``:
 
-  forward   exactly :func:`sphere_md.forces.all_pairs` (same values, bit for bit); it saves only its inputs
+  forward   exactly :func:`sphere_md.pair_loops.all_pairs` (same values, bit for bit); it saves only its inputs
             (positions, velocities, diameters, masses, Params: O(N));
   backward  the pullback of the same law, recomputed in ``blocks`` chunks of the N (N - 1) / 2 unordered
             pairs i < j (a ``lax.scan`` over chunks of C = ceil(N (N - 1) / 2 / blocks) pairs; each pair is
-            evaluated once for both disks with :func:`sphere_md.forces.contact_pair_forces`, half the work of
+            evaluated once for both disks with :func:`sphere_md.laws.contact_pair_forces`, half the work of
             the ordered N^2 loop), so at most one chunk's residuals, O(C), are alive at a time.  For chunk c
 
                 F_i = sum_{(i, j) in c} F_ij + sum_{(j, i) in c} F_ij,   P_c = -sum_{pairs in c} P_pair,
@@ -44,7 +44,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from sphere_md.forces import all_pairs, contact_pair_forces
+from sphere_md.laws import contact_pair_forces
+from sphere_md.pair_loops import all_pairs
 from sphere_md.params import Params
 
 #: Chunks of pairs in the backward pass (memory of the pair backward / blocks, one more law evaluation).
@@ -52,7 +53,7 @@ DEFAULT_BLOCKS = 4
 
 
 def all_pairs_blocked_backward(pos, vel, active, diameter, mass, params: Params, blocks: int = DEFAULT_BLOCKS):
-    """:func:`sphere_md.forces.all_pairs` (same outputs) with the chunked reverse-mode derivative above."""
+    """:func:`sphere_md.pair_loops.all_pairs` (same outputs) with the chunked reverse-mode derivative above."""
     return _blocked(blocks, pos, vel, active, diameter, mass, params)
 
 
@@ -81,7 +82,7 @@ def _pair_chunks(n: int, blocks: int):
 
 def _chunk_terms(pos_i, pos_j, vel_i, vel_j, diam_i, diam_j, mass_i, mass_j, pair_mask, params):
     """(F_ij on i (C, 3), F_ji on j (C, 3), P_c, U_c) of one chunk of unordered pairs: the law once per pair
-    (:func:`sphere_md.forces.contact_pair_forces`), P_c = -sum of the pairs' dissipative power, U_c = sum of
+    (:func:`sphere_md.laws.contact_pair_forces`), P_c = -sum of the pairs' dissipative power, U_c = sum of
     their elastic energy (each pair once, as all_pairs' halved double sum)."""
     force_i, force_j, pair_power, energy, _, _ = contact_pair_forces(
         pos_i, pos_j, vel_i, vel_j, diam_i, diam_j, mass_i, mass_j, pair_mask, params)

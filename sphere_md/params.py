@@ -15,6 +15,7 @@ import math
 import jax.numpy as jnp
 
 from sphere_md._pytree import dataclass, static_field
+from sphere_md.surfaces import Sphere, Strip, Surface
 
 CONTACT_LAWS = ("linear", "hertz")
 ABLATIONS = ("none", "no-connection", "frame-difference", "radial-to-tangential", "norm-kept-projection",
@@ -72,6 +73,12 @@ class Params:
     spin: bool = static_field(default=False)
     pair_backward: str = static_field(default="autodiff")
 
+    @property
+    def surface(self) -> Surface:
+        """The surface of the run (:mod:`sphere_md.surfaces`), built on this Params' radius leaf: every
+        geometric question (embedding, pair geometry, drift, cells, areas) goes to it, never to ``flat``."""
+        return Strip(self.radius) if self.flat else Sphere(self.radius)
+
     def replace(self, **changes) -> Params:
         import dataclasses
 
@@ -102,9 +109,7 @@ def band_width(params: Params):
 
 def band_area(params: Params):
     """Area of the band: the spherical zone 4 pi R^2 sin(L); on the strip 2 pi R * 2 R L [d^2]."""
-    if params.flat:
-        return 2.0 * jnp.pi * params.radius * band_width(params)
-    return 4.0 * jnp.pi * params.radius**2 * jnp.sin(params.latitude)
+    return params.surface.zone_area(params.latitude)
 
 
 def _damped_oscillator_time(omega0_sq, beta):

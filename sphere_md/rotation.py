@@ -51,8 +51,8 @@ from __future__ import annotations
 import jax.numpy as jnp
 
 from sphere_md._pytree import dataclass
+from sphere_md.backend import sincos
 from sphere_md.params import Params
-from sphere_md.space import sincos
 
 
 def moment_of_inertia(mass, diameter):
@@ -104,13 +104,6 @@ def remap_history(history: ContactHistory, nbrs, n: int) -> ContactHistory:
     where = probe[jnp.arange(probe.shape[0]), jnp.argmax(match, axis=1)]
     xi = jnp.where(found, history.xi[where], 0.0)
     return ContactHistory(nbrs.pair_i, nbrs.pair_j, xi)
-
-
-def lever_arm(s, radius, flat: bool):
-    """l = R tan(s / 2R) on the sphere, s / 2 on the strip [d] (module docstring)."""
-    if flat:
-        return 0.5 * s
-    return radius * jnp.tan(0.5 * s / radius)
 
 
 def tangential_force(v_s, xi_half, normal, m_e, touching, params: Params):
@@ -177,11 +170,10 @@ def spin_drift(n, v, a, omega, mass, diameter, radius, dt):
     return n_new, project(rotate(v)), project(rotate(a))
 
 
-def spin_angular_momentum_z(pos, omega, mass, diameter, active, flat: bool):
+def spin_angular_momentum_z(pos, omega, mass, diameter, active, surface):
     """sum_i I_i omega_i n_i . z over active disks (strip: 0, the spin is not part of P_x)."""
-    if flat:
-        return jnp.zeros((), pos.dtype)
-    return jnp.sum(jnp.where(active, moment_of_inertia(mass, diameter) * omega * pos[..., 2], 0.0))
+    axis = surface.spin_axis_component(pos)
+    return jnp.sum(jnp.where(active, moment_of_inertia(mass, diameter) * omega * axis, 0.0))
 
 
 def spin_kinetic_energy(omega, mass, diameter, active):

@@ -89,10 +89,10 @@ import numpy as np
 from sphere_md import neighbors as nl
 from sphere_md import records
 from sphere_md.initial import bidisperse_diameters_for, random_state
+from sphere_md.io import attr_value, library_versions, params_attrs
 from sphere_md.observables import kinetic_energy
 from sphere_md.params import LEAF_NAMES, PAIR_BACKWARDS, Params
-from sphere_md.simulation import DEFAULT_SKIN, FAULTS, initial_carry, resolve_pairs, scan_records
-from sphere_md.space import to_embedded
+from sphere_md.simulation import DEFAULT_SKIN, FAULTS, initial_carry, resolve_pairs, scan_records, until_fits
 from sphere_md.state import State
 
 #: Params leaves a derivative may be taken with respect to (every traced leaf).
@@ -261,7 +261,7 @@ def neighbor_list_for(params: Params, states: State, pairs: str = "auto", skin: 
     """
     if resolve_pairs(pairs, int(states.theta.shape[-1]), spin=bool(getattr(params, "spin", False))) == "all":
         return None
-    pos, _ = to_embedded(states.theta, states.phi, states.v_theta, states.v_phi, params.radius, params.flat)
+    pos, _ = params.surface.embed(states.theta, states.phi, states.v_theta, states.v_phi)
     return nl.allocate(pos, states.active, states.diameter, params, skin=skin)
 
 
@@ -269,13 +269,13 @@ def _until_fits(run, nbrs, params: Params, states: State):
     """Host: ``run(nbrs)``, whose outputs end with the final lists, redone with a larger list while any replica's
     list overflowed (as :func:`sphere_md.simulate` redoes a chunk: pairs are never dropped).
     Returns (outputs on the host, the list that fitted)."""
-    while True:
-        out = jax.device_get(run(nbrs))
-        final = out[-1]
-        if final is None or not np.any(np.asarray(final.overflow)):
-            return out, nbrs
-        pos, _ = to_embedded(states.theta, states.phi, states.v_theta, states.v_phi, params.radius, params.flat)
-        nbrs = nl.reallocate(final, pos, states.active, states.diameter, params)
+    def regrow(_, out):
+        pos, _ = params.surface.embed(states.theta, states.phi, states.v_theta, states.v_phi)
+        return nl.reallocate(out[-1], pos, states.active, states.diameter, params)
+
+    nbrs, out, _ = until_fits(lambda nb: jax.device_get(run(nb)), nbrs, regrow,
+                              lambda out: out[-1] is not None and bool(np.any(np.asarray(out[-1].overflow))))
+    return out, nbrs
 
 
 def _prepare(params: Params, states: State, wrt, steps, dt, record_every, window, integrator, guards, remat,
@@ -348,8 +348,6 @@ class SensitivityResult:
         """The contract.md ``sensitivity`` layout: ``objective``, ``d_objective_d_<name>``, and with K > 1
         ``<variable>_stderr``; plus each replica's values (``*_replicas`` over ``replica``) and KE series."""
         import xarray as xr
-
-        from sphere_md.io import attr_value, library_versions, params_attrs
 
         k = self.objective_replicas.shape[0]
         data = {"objective": ((), self.objective)}

@@ -34,7 +34,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from sphere_md import capacities, records
+from sphere_md import capacities, records, rotation
 from sphere_md import neighbors as nl
 from sphere_md._pytree import dataclass
 from sphere_md.forces import deepest_contact, interactions, outside_band
@@ -42,6 +42,7 @@ from sphere_md.integrators import get_integrator
 from sphere_md.integrators.base import positions_of
 from sphere_md.observables import angular_momentum_z, kinetic_energy, kinetic_energy_rotation
 from sphere_md.params import Params
+from sphere_md.rotation import ContactHistory, SpinCarry, remap_history
 from sphere_md.state import State
 
 SERIES = ("kinetic_energy", "potential_energy", "total_energy", "dissipated_energy", "n_contacts",
@@ -150,8 +151,6 @@ def checkpoint_template(state: State, params: Params, integrator: str, spring_sl
     plain = dataclasses.replace(params, spin=False)
     carry = jax.eval_shape(lambda s, p: initial_carry(s, p, integrator), state, plain)
     if params.spin:
-        from sphere_md.rotation import ContactHistory, SpinCarry
-
         n, dtype = state.theta.shape[-1], state.theta.dtype
         spin = SpinCarry(jax.ShapeDtypeStruct((n,), dtype), jax.ShapeDtypeStruct((n,), dtype),
                          ContactHistory(jax.ShapeDtypeStruct((spring_slots,), jnp.int32),
@@ -180,12 +179,10 @@ def observe(carry: SimCarry, params: Params, t, integrator: str, trajectory: boo
     l_z = angular_momentum_z(state, params)
     extra = {}
     if params.spin:
-        from sphere_md import rotation
-
         spin = carry.integrator.spin
         ke_spin = rotation.spin_kinetic_energy(spin.omega, state.mass, state.diameter, state.active)
         l_z = l_z + rotation.spin_angular_momentum_z(pos_vel[0], spin.omega, state.mass, state.diameter,
-                                                     state.active, params.flat)
+                                                     state.active, params.surface)
         extra = {"kinetic_energy_spin": ke_spin}
     # the springs' energy is not in this evaluation (it has no history): add the carry's
     pe = inter.potential_energy
@@ -213,9 +210,7 @@ def observe(carry: SimCarry, params: Params, t, integrator: str, trajectory: boo
 
 
 def _embedded(state: State, params: Params):
-    from sphere_md.space import to_embedded
-
-    return to_embedded(state.theta, state.phi, state.v_theta, state.v_phi, params.radius, params.flat)
+    return params.surface.embed(state.theta, state.phi, state.v_theta, state.v_phi)
 
 
 def _guard(info, integrator_state_leaves, pos, active, diameter, params: Params, t, neighbors, speed_squared=None,
@@ -432,8 +427,6 @@ def _positions_jit(integrator_carry, params, integrator, batched=False):
 
 @functools.partial(jax.jit, static_argnames=("batched",))
 def _remap_springs(history, nbrs, batched):
-    from sphere_md.rotation import remap_history
-
     def one(h, nb):
         return remap_history(h, nb, nb.idx.shape[0])
 
@@ -495,6 +488,23 @@ def without_neighbors(carry: SimCarry) -> SimCarry:
 def overflowed(carry: SimCarry) -> bool:
     """Whether the carry's neighbor list (any member's) overflowed during the last chunk (host sync)."""
     return carry.neighbors is not None and bool(np.any(np.asarray(carry.neighbors.overflow)))
+
+
+def until_fits(run, start, regrow, did_overflow=lambda outputs: overflowed(outputs[0])):
+    """Host: ``outputs = run(start)``, redone from ``start = regrow(start, outputs)`` while
+    ``did_overflow(outputs)``: a chunk whose neighbor list overflowed is redone from its beginning with a larger
+    list, so a pair is never dropped.  The one redo loop of the package (run, sweep, sensitivity, benchmarks).
+
+    By default ``outputs`` is ``(carry, recorded)`` of :func:`advance` and the overflow flag is the carry's list's.
+    Returns (the start that fitted, its outputs, how many times the chunk was redone).
+    """
+    outputs = run(start)
+    redone = 0
+    while did_overflow(outputs):
+        start = regrow(start, outputs)
+        redone += 1
+        outputs = run(start)
+    return start, outputs, redone
 
 
 @dataclasses.dataclass
@@ -578,17 +588,12 @@ def simulate(params: Params, state: State, *, steps: int = 10000, dt: float = 1e
     status = "complete"
     fault = None
     while done_records < n_records:
-        before = carry
-        carry, recorded = advance(before, params, dt_arr, t0_arr, integrator=integrator, n_records=chunk,
+        before, (carry, recorded), redone = until_fits(
+            lambda start: advance(start, params, dt_arr, t0_arr, integrator=integrator, n_records=chunk,
                                   record_every=record_every, trajectory=trajectory, guards=guards,
-                                  stop_step=stop_step)
-        while overflowed(carry):
-            # Redo the chunk from its start with a larger list: a contact is never dropped.
-            before = regrow_neighbors(before, carry, params, integrator)
-            stats["redone_chunks"] += 1
-            carry, recorded = advance(before, params, dt_arr, t0_arr, integrator=integrator, n_records=chunk,
-                                      record_every=record_every, trajectory=trajectory, guards=guards,
-                                      stop_step=stop_step)
+                                  stop_step=stop_step),
+            carry, lambda start, out: regrow_neighbors(start, out[0], params, integrator))
+        stats["redone_chunks"] += redone
         recorded = jax.device_get(recorded)
         if carry.neighbors is not None:
             stats["builds"] += int(carry.neighbors.n_builds) - int(before.neighbors.n_builds)

@@ -21,13 +21,14 @@ The file appears atomically (written to a temporary name in the target folder, t
 from __future__ import annotations
 
 import dataclasses
-import math
 import os
 import string
 
 import numpy as np
 
+from sphere_md.io import atomic_output, open_sphere_md
 from sphere_md.params import Params, band_width
+from sphere_md.simulation import simulate
 from sphere_md.state import State
 
 __all__ = ["Frames", "frames_from_dataset", "frames_from_result", "simulate_trajectory", "write_gsd"]
@@ -73,7 +74,6 @@ def simulate_trajectory(params: Params, state: State, *, steps: int, every: int,
     final state, status).  Each segment is one call of
     :func:`sphere_md.simulation.simulate` continuing from the previous checkpoint (one compilation for all).
     """
-    from sphere_md.simulation import simulate
 
     if every <= 0 or steps % every:
         raise ValueError(f"steps ({steps}) must be a positive multiple of every ({every})")
@@ -130,7 +130,6 @@ def frames_from_result(result) -> Frames:
 
 def frames_from_dataset(ds) -> Frames:
     """The positions (and velocities) of a run file written with ``--trajectory`` (a Dataset or a path) as Frames."""
-    from sphere_md.io import open_sphere_md
 
     if not hasattr(ds, "data_vars"):
         ds = open_sphere_md(os.fspath(ds))
@@ -158,28 +157,6 @@ def _types(diameter):
     return typeid.astype(np.uint32), names, unique
 
 
-def _embed(theta, phi, v_theta, v_phi, radius, flat):
-    """Positions, velocities (N, 3) and orientations (N, 4; w first) in 3D embedding coordinates."""
-    if flat:
-        period = 2 * math.pi * radius
-        x = np.mod(radius * phi + 0.5 * period, period) - 0.5 * period
-        pos = np.stack([x, radius * (np.pi / 2 - theta), np.zeros_like(x)], -1)
-        vel = None if v_theta is None else np.stack([v_phi, -v_theta, np.zeros_like(v_phi)], -1)
-        orient = np.tile([1.0, 0.0, 0.0, 0.0], (theta.shape[0], 1))
-        return pos, vel, orient
-    st, ct, sp, cp = np.sin(theta), np.cos(theta), np.sin(phi), np.cos(phi)
-    n = np.stack([st * cp, st * sp, ct], -1)
-    vel = None
-    if v_theta is not None:
-        e_theta = np.stack([ct * cp, ct * sp, -st], -1)
-        e_phi = np.stack([-sp, cp, np.zeros_like(sp)], -1)
-        vel = v_theta[:, None] * e_theta + v_phi[:, None] * e_phi
-    # Rotation taking z to n: axis z x n, half-angle form q = (1 + n_z, -n_y, n_x, 0) / norm (n != -z in the band).
-    q = np.stack([1.0 + n[:, 2], -n[:, 1], n[:, 0], np.zeros_like(ct)], -1)
-    q /= np.linalg.norm(q, axis=-1, keepdims=True)
-    return radius * n, vel, q
-
-
 def write_gsd(path, frames: Frames, params: Params):
     """Write ``frames`` to the GSD file ``path`` (HOOMD schema, 3D embedding; see the module docstring).
 
@@ -189,28 +166,21 @@ def write_gsd(path, frames: Frames, params: Params):
     import gsd.hoomd
 
     path = os.fspath(path)
-    radius, flat = float(params.radius), bool(params.flat)
+    surface = type(params.surface)(float(params.radius))
     keep = np.asarray(frames.active, bool)
     diameter = np.asarray(frames.diameter, np.float64)[keep]
     mass = np.asarray(frames.mass, np.float64)[keep]
     typeid, names, unique = _types(diameter)
     dmax = float(diameter.max()) if diameter.size else 1.0
-    if flat:
-        box = [2 * math.pi * radius, float(band_width(params)) + 2 * dmax, 0.0, 0.0, 0.0, 0.0]
-        dimensions = 2
-    else:
-        side = 2 * radius + 2 * dmax
-        box = [side, side, side, 0.0, 0.0, 0.0]
-        dimensions = 3
-    from sphere_md.io import atomic_output
+    box, dimensions = surface.host_box(band_width(params), dmax)
 
     with atomic_output(path, ".gsd") as tmp:
         with gsd.hoomd.open(tmp, mode="w") as handle:
             for f in range(len(frames)):
                 vt = None if frames.v_theta is None else np.asarray(frames.v_theta[f], np.float64)[keep]
                 vp = None if frames.v_phi is None else np.asarray(frames.v_phi[f], np.float64)[keep]
-                pos, vel, orient = _embed(np.asarray(frames.theta[f], np.float64)[keep],
-                                          np.asarray(frames.phi[f], np.float64)[keep], vt, vp, radius, flat)
+                pos, vel, orient = surface.host_embedding(np.asarray(frames.theta[f], np.float64)[keep],
+                                                          np.asarray(frames.phi[f], np.float64)[keep], vt, vp)
                 frame = gsd.hoomd.Frame()
                 frame.configuration.step = int(frames.step[f])
                 frame.configuration.box = box

@@ -13,59 +13,22 @@ from __future__ import annotations
 
 import math
 import warnings
-from numbers import Integral, Real
 
 import numpy as np
 
-from sphere_md.params import ABLATIONS, CONTACT_LAWS, PAIR_BACKWARDS, Params
-
-
-class InputError(ValueError):
-    """Bad input: the message names the value and what would be right."""
-
-
-def _number(name, value):
-    if isinstance(value, bool) or not isinstance(value, Real | Integral) and not hasattr(value, "__float__"):
-        raise InputError(f"{name} must be a number, got {value!r}")
-    try:
-        x = float(value)
-    except (TypeError, ValueError):
-        raise InputError(f"{name} must be a number, got {value!r}") from None
-    if not math.isfinite(x):
-        raise InputError(f"{name} must be finite, got {x}")
-    return x
-
-
-def check_range(name, value, low=None, high=None, low_open=False, high_open=False):
-    """``value`` as a float, checked to be finite and within the (half-)open or closed interval given."""
-    x = _number(name, value)
-    bad_low = low is not None and (x <= low if low_open else x < low)
-    bad_high = high is not None and (x >= high if high_open else x > high)
-    if bad_low or bad_high:
-        left = "-inf" if low is None else f"{low:g}"
-        right = "inf" if high is None else f"{high:g}"
-        opening = "(" if low_open or low is None else "["
-        closing = ")" if high_open or high is None else "]"
-        interval = f"{opening}{left}, {right}{closing}"
-        raise InputError(f"{name} must be in {interval}, got {x:g}")
-    return x
-
-
-def check_int(name, value, low=None, high=None):
-    """``value`` as an int within [low, high]."""
-    if isinstance(value, bool):
-        raise InputError(f"{name} must be an integer, got {value!r}")
-    try:
-        as_float = float(value)
-    except (TypeError, ValueError):
-        raise InputError(f"{name} must be an integer, got {value!r}") from None
-    if not math.isfinite(as_float) or as_float != int(as_float):
-        raise InputError(f"{name} must be an integer, got {value!r}")
-    i = int(as_float)
-    if (low is not None and i < low) or (high is not None and i > high):
-        raise InputError(f"{name} must be an integer in [{low if low is not None else '-inf'}, "
-                         f"{high if high is not None else 'inf'}], got {i}")
-    return i
+from sphere_md.ablations import VERLET_ONLY
+from sphere_md.initial import FORCED_AREA_FRACTION, MAX_AREA_FRACTION, area_fraction
+from sphere_md.inputs import InputError, _number, check_int, check_range  # noqa: F401  (re-exported)
+from sphere_md.params import (
+    ABLATIONS,
+    CONTACT_LAWS,
+    PAIR_BACKWARDS,
+    Params,
+    _damped_oscillator_time,
+    contact_time,
+    pair_contact_time,
+    wall_damping,
+)
 
 
 def validate_params(params: Params) -> Params:
@@ -96,7 +59,7 @@ def validate_params(params: Params) -> Params:
     if width < 1.0:
         raise InputError(f"the band must be at least one disk diameter wide: 2 R latitude = {width:.4g} d "
                          f"(radius {radius:g}, latitude {lat_deg:g} deg); widen it")
-    if not params.flat:
+    if params.surface.curved:
         if radius <= 1.0 / math.pi:
             raise InputError(f"radius must exceed d / pi = {1 / math.pi:.4f} so a disk is smaller than half a "
                              f"great circle, got {radius:g}")
@@ -114,7 +77,6 @@ def validate_params(params: Params) -> Params:
 def check_ablation_integrator(ablation: str, integrator: str) -> None:
     """Refuse an ablation that ``integrator`` cannot carry (norm-kept-projection: Verlet only, its extra power
     ~ dt has no continuous-time form for Gear)."""
-    from sphere_md.ablations import VERLET_ONLY
 
     if ablation in VERLET_ONLY and not integrator.startswith("verlet"):
         raise InputError(f"the {ablation} ablation is a velocity rewrite of Verlet's kicks with no continuous-time "
@@ -145,7 +107,6 @@ def check_time_step(params: Params, dt: float, force: bool = False, mass=None):
     (the smallest pair effective mass) and the lightest disk on a wall.  With every m = 1 this is
     contact_time(params).  Returns t_c; InputError (or, forced, a warning) above the limit.
     """
-    from sphere_md.params import _damped_oscillator_time, contact_time, pair_contact_time, wall_damping
 
     detail = ""
     if mass is None:
@@ -172,7 +133,6 @@ def check_time_step(params: Params, dt: float, force: bool = False, mass=None):
 def check_packing(params: Params, n: int, force: bool = False, diameter: float = 1.0):
     """Accuracy check: the placement's area-fraction limit (forced runs try anyway, with a warning, up to
     FORCED_AREA_FRACTION, beyond which no placement can succeed: an error then, forced or not)."""
-    from sphere_md.initial import FORCED_AREA_FRACTION, MAX_AREA_FRACTION, area_fraction
 
     fraction = area_fraction(params, n, diameter)
     if force and fraction > FORCED_AREA_FRACTION:

@@ -9,6 +9,11 @@ from __future__ import annotations
 import argparse
 import sys
 
+from sphere_md import compile_cache
+from sphere_md.initial import PlacementError
+from sphere_md.io import FileFormatError
+from sphere_md.validation import InputError
+
 
 class OneLineParser(argparse.ArgumentParser):
     """argparse, but a usage error is one line on stderr (no usage dump), exit status 2."""
@@ -39,18 +44,12 @@ def main(argv=None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     if args.no_cache:
-        from sphere_md import compile_cache
-
         compile_cache.disable()
     if getattr(args, "x64", False):
         import jax
 
         jax.config.update("jax_enable_x64", True)
     import warnings
-
-    from sphere_md.initial import PlacementError
-    from sphere_md.io import FileFormatError
-    from sphere_md.validation import InputError
 
     def one_line_warning(message, category, filename, lineno, file=None, line=None):
         print(f"sphere-md: warning: {message}", file=sys.stderr)

@@ -11,6 +11,10 @@ from __future__ import annotations
 
 import os
 
+from sphere_md import analysis
+from sphere_md.cli.run import check_output_path
+from sphere_md.io import FileFormatError, open_sphere_md, write_netcdf
+from sphere_md.trajectory import frames_from_dataset, write_gsd
 from sphere_md.validation import InputError
 
 
@@ -27,11 +31,6 @@ def add_parser(sub):
 
 
 def export_command(args) -> int:
-    from sphere_md import analysis
-    from sphere_md.cli.run import check_output_path
-    from sphere_md.io import FileFormatError, open_sphere_md, write_netcdf
-    from sphere_md.trajectory import frames_from_dataset, write_gsd
-
     if args.gsd is None and args.observables is None:
         raise InputError("nothing to export: give --gsd TRAJ.gsd and/or --observables OBS.nc")
     for path, option, example in ((args.gsd, "--gsd", "traj.gsd"), (args.observables, "--observables", "obs.nc")):

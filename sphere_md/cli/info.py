@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from sphere_md.io import open_sphere_md
+
 PARAMETER_KEYS = ("radius", "n", "latitude", "band_width", "flat", "k_n", "gamma_n", "gamma_s", "mu",
                   "wall_restitution", "gravity", "drive_amplitude", "drive_frequency", "integrator", "clamp_normal",
                   "contact_law", "ablation", "dt", "steps", "record_every", "seed", "speed", "zero_momentum", "x64")
@@ -119,7 +121,5 @@ def summarise(ds, path: str | None = None) -> str:
 
 
 def info_command(args) -> int:
-    from sphere_md.io import open_sphere_md
-
     print(summarise(open_sphere_md(args.file), args.file))
     return 0

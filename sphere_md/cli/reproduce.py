@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import os
 
+from sphere_md.studies.report import report_from_dir
+from sphere_md.studies.reproduce import reproduce
 from sphere_md.validation import InputError
 
 
@@ -32,8 +34,6 @@ def add_parser(sub):
 
 def reproduce_command(args) -> int:
     if args.report is not None:
-        from sphere_md.studies.report import report_from_dir
-
         if not os.path.isdir(args.report):
             raise InputError(f"--report {args.report!r} is not a folder (give a folder that `sphere-md reproduce` wrote)")
         report_from_dir(args.report)
@@ -41,7 +41,6 @@ def reproduce_command(args) -> int:
         return 0
     if not args.out:
         raise InputError("--out is required (the folder to write), unless --report DIR is given")
-    from sphere_md.studies.reproduce import reproduce
 
     if os.path.exists(args.out) and not os.path.isdir(args.out):
         raise InputError(f"--out {args.out!r} exists and is not a folder")

@@ -16,6 +16,8 @@ import signal
 import sys
 import time
 
+from sphere_md import checkpoint as ckpt
+from sphere_md._version import __version__
 from sphere_md.cli.options import (
     MODEL_DEFAULTS,
     _int,
@@ -28,7 +30,22 @@ from sphere_md.cli.options import (
     resolve_latitude,
     run_attrs,
 )
-from sphere_md.validation import InputError, check_int
+from sphere_md.initial import FORCED_AREA_FRACTION, MAX_AREA_FRACTION, random_state
+from sphere_md.integrators import available
+from sphere_md.io import FileFormatError, open_sphere_md, read_final_state, to_xarray, write_netcdf
+from sphere_md.params import LEAF_NAMES, Params
+from sphere_md.records import records_done
+from sphere_md.simulation import SERIES, TRAJECTORY_SERIES, checkpoint_template, resolve_pairs, simulate, spring_slots_of
+from sphere_md.state import State
+from sphere_md.validation import (
+    InputError,
+    check_int,
+    check_packing,
+    check_time_step,
+    validate_all,
+    validate_params,
+    validate_run_options,
+)
 
 
 def add_parser(sub):
@@ -78,7 +95,6 @@ def default_checkpoint_every(steps: int, record_every: int) -> int:
 
 def geometry_from_init(args):
     """(State, radius, latitude_deg) from --init, refusing geometry options that contradict the file."""
-    from sphere_md.io import read_final_state
 
     state, attrs = read_final_state(args.init)
     radius, latitude = float(attrs["radius"]), float(attrs["latitude"])
@@ -172,8 +188,6 @@ def enable_x64_for(attrs):
 
 def check_version(attrs, where: str):
     """A checkpoint resumes bit for bit only with the sphere_md version that wrote it."""
-    from sphere_md._version import __version__
-    from sphere_md.io import FileFormatError
 
     written = attrs.get("sphere_md_version")
     if written != __version__:
@@ -193,11 +207,6 @@ def _new_run(args):
     """(params, state, attrs, run settings) of a fresh run from the options."""
     import jax.numpy as jnp
     import numpy as np
-
-    from sphere_md.initial import FORCED_AREA_FRACTION, MAX_AREA_FRACTION, random_state
-    from sphere_md.integrators import available
-    from sphere_md.simulation import resolve_pairs
-    from sphere_md.validation import check_packing, check_time_step, validate_all, validate_params, validate_run_options
 
     if args.out is None:
         raise InputError("--out is required (the output file, e.g. --out run.nc), unless --resume is given")
@@ -255,13 +264,6 @@ def _resumed_run(args):
     """(params, state, attrs, run settings, carry, previous series, out) from a --resume file."""
     import numpy as np
 
-    from sphere_md import checkpoint as ckpt
-    from sphere_md.io import FileFormatError, open_sphere_md
-    from sphere_md.params import LEAF_NAMES, Params
-    from sphere_md.records import records_done
-    from sphere_md.simulation import SERIES, TRAJECTORY_SERIES, checkpoint_template, spring_slots_of
-    from sphere_md.state import State
-
     where = f"--resume file {args.resume!r}"
     if args.init:
         raise InputError("--init cannot be combined with --resume (the resumed run's state comes from its file)")
@@ -317,10 +319,6 @@ def _resumed_run(args):
 
 
 def run_command(args) -> int:
-    from sphere_md import checkpoint as ckpt
-    from sphere_md.io import to_xarray, write_netcdf
-    from sphere_md.simulation import simulate
-
     if args.resume:
         params, state, attrs, run, carry, previous, out = _resumed_run(args)
     else:

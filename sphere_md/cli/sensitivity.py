@@ -31,7 +31,22 @@ from sphere_md.cli.options import (
     resolve_latitude,
     run_attrs,
 )
-from sphere_md.validation import InputError, check_int, check_range
+from sphere_md.cli.run import check_output_path
+from sphere_md.initial import FORCED_AREA_FRACTION, MAX_AREA_FRACTION, bidisperse_diameters_for
+from sphere_md.integrators import available
+from sphere_md.io import write_netcdf
+from sphere_md.sensitivity import check_wrt, ensemble_states, sensitivity
+from sphere_md.simulation import resolve_pairs
+from sphere_md.validation import (
+    InputError,
+    check_int,
+    check_packing,
+    check_range,
+    check_time_step,
+    validate_all,
+    validate_params,
+    validate_run_options,
+)
 
 
 def add_parser(sub):
@@ -69,14 +84,8 @@ def prepare(args):
     """(params, states, sensitivity keyword options, file attributes) from the parsed options; InputError if bad."""
     import jax.numpy as jnp
 
-    from sphere_md.initial import FORCED_AREA_FRACTION, MAX_AREA_FRACTION, bidisperse_diameters_for
-    from sphere_md.integrators import available
-    from sphere_md.sensitivity import check_wrt, ensemble_states
-    from sphere_md.validation import check_packing, check_time_step, validate_all, validate_params, validate_run_options
-
     if args.out is None:
         raise InputError("--out is required (the output file, e.g. --out sens.nc)")
-    from sphere_md.cli.run import check_output_path
 
     check_output_path(args.out)
     if args.integrator not in available():
@@ -118,7 +127,6 @@ def prepare(args):
                    integrator=args.integrator, mode=args.mode, window=window, pairs=args.pairs,
                    pair_backward=args.pair_backward)
     attrs = run_attrs(args)
-    from sphere_md.simulation import resolve_pairs
 
     attrs["pairs"] = resolve_pairs(args.pairs, n, params.spin)   # the choice made (auto: the list from 64 disks)
     attrs["bidisperse"] = format_bidisperse(bidisperse)
@@ -141,9 +149,6 @@ def table(result) -> str:
 
 
 def sensitivity_command(args) -> int:
-    from sphere_md.io import write_netcdf
-    from sphere_md.sensitivity import sensitivity
-
     params, states, options, attrs = prepare(args)
     started = time.perf_counter()
     result = sensitivity(params, states, **options)

@@ -14,6 +14,8 @@ import math
 import sys
 import time
 
+from sphere_md import checkpoint as ckpt
+from sphere_md import ensembles
 from sphere_md.cli.options import (
     MODEL_DEFAULTS,
     _float,
@@ -35,6 +37,8 @@ from sphere_md.cli.run import (
     enable_x64_for,
     progress_bar,
 )
+from sphere_md.integrators import available
+from sphere_md.io import compressed_encoding, open_sphere_md, write_netcdf
 from sphere_md.validation import InputError, check_int, check_range, validate_run_options
 
 
@@ -127,9 +131,6 @@ def _check_resume_grid(args, ds, where):
 def sweep_command(args) -> int:
     import jax
 
-    from sphere_md import ensembles
-    from sphere_md.io import compressed_encoding, open_sphere_md, write_netcdf
-
     if args.distributed:
         jax.distributed.initialize(num_processes=args.num_processes, process_id=args.process_id)
     elif args.num_processes is not None or args.process_id is not None:
@@ -139,7 +140,6 @@ def sweep_command(args) -> int:
     if args.resume:
         where = f"--resume file {args.resume!r}"
         resume_ds = open_sphere_md(args.resume)
-        from sphere_md import checkpoint as ckpt
 
         ckpt.check_resumable(resume_ds, "sweep", where)
         check_version(resume_ds.attrs, where)
@@ -165,7 +165,6 @@ def sweep_command(args) -> int:
             raise InputError("give either --latitude or --band-width, not both")
         if args.band_width is not None:
             check_range("--band-width", args.band_width, 0.0, None, low_open=True)
-        from sphere_md.integrators import available
 
         if args.integrator not in available():
             raise InputError(f"--integrator must be one of {', '.join(available())}, got {args.integrator!r}")

@@ -61,10 +61,8 @@ def positions_of(integrator: Integrator, carry, params):
     """Embedded positions (N, 3) of an integrator's carry (unit normals; (x, y, 0) on the strip)."""
     if integrator.positions is not None:
         return integrator.positions(carry, params)
-    from sphere_md.space import to_embedded
-
     state = integrator.to_state(carry, params)
-    return to_embedded(state.theta, state.phi, state.v_theta, state.v_phi, params.radius, params.flat)[0]
+    return params.surface.embed(state.theta, state.phi, state.v_theta, state.v_phi)[0]
 
 
 _REGISTRY: dict[str, Callable[[], Integrator]] = {}

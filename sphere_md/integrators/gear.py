@@ -67,10 +67,10 @@ import jax.numpy as jnp
 
 from sphere_md._pytree import dataclass
 from sphere_md.ablations import VERLET_ONLY
+from sphere_md.backend import safe_norm
 from sphere_md.forces import interactions
 from sphere_md.integrators.base import Integrator, StepInfo, register, resolve_neighbors
 from sphere_md.params import Params, contact_time
-from sphere_md.space import safe_norm, spherical_frame
 from sphere_md.state import State
 
 VALUES = 5
@@ -100,20 +100,10 @@ class GearCarry:
 
 
 def chart_to_embedded(q, q_dot, params: Params):
-    """(q, q') -> embedded (pos, vel), each (N, 3): the unit normal and v = R theta' e_theta + R sin(theta) phi' e_phi.
-
-    Strip: pos = (x, y, 0), vel = (x', y', 0).  Also returns the frame (e_theta, e_phi) (None on the strip).
-    """
-    if params.flat:
-        zeros = jnp.zeros_like(q[..., 0])
-        pos = jnp.stack([q[..., 0], q[..., 1], zeros], -1)
-        vel = jnp.stack([q_dot[..., 0], q_dot[..., 1], zeros], -1)
-        return pos, vel, None
-    theta = q[..., 0]
-    n, e_theta, e_phi = spherical_frame(theta, q[..., 1])
-    v_theta = params.radius * q_dot[..., 0]
-    v_phi = params.radius * jnp.sin(theta) * q_dot[..., 1]
-    return n, v_theta[..., None] * e_theta + v_phi[..., None] * e_phi, (e_theta, e_phi)
+    """(q, q') -> embedded (pos, vel), each (N, 3), and the frame (e_theta, e_phi) (None on the strip): the
+    surface's map of its generalized coordinates (sphere: the unit normal and v = R theta' e_theta +
+    R sin(theta) phi' e_phi; strip: (x, y, 0) and (x', y', 0))."""
+    return params.surface.from_generalized(q, q_dot)
 
 
 def _neighbor_kwargs(neighbors):
@@ -130,50 +120,34 @@ def coordinate_acceleration(q, q_dot, active, diameter, mass, params: Params, t,
     With an ablation, the returned interactions' ``force`` and ``ablation_power`` include the integrator's part
     (the radial-to-tangential thrust, the no-connection power; module docstring).
     """
-    if params.ablation in VERLET_ONLY and not params.flat:
+    if params.ablation in VERLET_ONLY and params.surface.curved:
         raise ValueError(f"the {params.ablation} ablation is a velocity rewrite of Verlet's kicks with no "
                          "continuous-time form: Gear cannot carry it (use the verlet integrator)")
     pos, vel, frame = chart_to_embedded(q, q_dot, params)
     inter = interactions(pos, vel, active, diameter, mass, params, t, **_neighbor_kwargs(neighbors))
-    if params.flat:
-        return inter.force[..., :2] / mass[..., None], inter
-    e_theta, e_phi = frame
-    theta = q[..., 0]
-    sin_t, cos_t = jnp.sin(theta), jnp.cos(theta)
-    theta_dot, phi_dot = q_dot[..., 0], q_dot[..., 1]
-    if params.ablation == "radial-to-tangential":
+    surface = params.surface
+    if surface.curved and params.ablation == "radial-to-tangential":
         speed = safe_norm(vel)
         thrust = jnp.abs(inter.radial_load) * jnp.where(speed > 0, 1.0, 0.0)
         direction = vel * jnp.where(speed > 0, 1.0 / jnp.where(speed > 0, speed, 1.0), 0.0)[..., None]
         inter = inter._replace(force=inter.force + thrust[..., None] * direction,
                                ablation_power=inter.ablation_power + jnp.sum(jnp.where(active, thrust * speed, 0.0)))
-    elif params.ablation == "no-connection":
-        spurious = mass * params.radius**2 * sin_t * cos_t * theta_dot * phi_dot**2
+    elif surface.curved and params.ablation == "no-connection":
+        sin_t, cos_t = jnp.sin(q[..., 0]), jnp.cos(q[..., 0])
+        spurious = mass * params.radius**2 * sin_t * cos_t * q_dot[..., 0] * q_dot[..., 1]**2
         inter = inter._replace(ablation_power=inter.ablation_power + jnp.sum(jnp.where(active, spurious, 0.0)))
-    m_r = mass * params.radius
-    theta_dd = jnp.sum(inter.force * e_theta, -1) / m_r
-    phi_dd = jnp.sum(inter.force * e_phi, -1) / (m_r * sin_t)
-    if params.ablation != "no-connection":
-        theta_dd = theta_dd + sin_t * cos_t * phi_dot**2
-        phi_dd = phi_dd - 2.0 * (cos_t / sin_t) * theta_dot * phi_dot
-    return jnp.stack([theta_dd, phi_dd], -1), inter
+    christoffel = not (surface.curved and params.ablation == "no-connection")
+    return surface.generalized_acceleration(q, q_dot, inter.force, mass, frame, christoffel), inter
 
 
 def _chart_of_state(state: State, params: Params):
     """(q, q') of a State: (theta, phi) and (v_theta / R, v_phi / (R sin theta)); strip: (x, y), (v_x, v_y)."""
-    if params.flat:
-        q = jnp.stack([params.radius * state.phi, params.radius * (jnp.pi / 2 - state.theta)], -1)
-        return q, jnp.stack([state.v_phi, -state.v_theta], -1)
-    q = jnp.stack([state.theta, state.phi], -1)
-    rate = jnp.stack([state.v_theta / params.radius, state.v_phi / (params.radius * jnp.sin(state.theta))], -1)
-    return q, rate
+    return params.surface.generalized(state.theta, state.phi, state.v_theta, state.v_phi)
 
 
 def _wrap(q0, params: Params):
     """phi into [0, 2 pi) (sphere), x into [0, 2 pi R) (strip): the periodic coordinate."""
-    period = 2 * jnp.pi * (params.radius if params.flat else 1.0)
-    index = 0 if params.flat else 1
-    return q0.at[..., index].set(jnp.mod(q0[..., index], period))
+    return params.surface.wrap_generalized(q0)
 
 
 @jax.jit
@@ -254,13 +228,8 @@ def step(carry: GearCarry, params: Params, t, dt, neighbors=None, coefficients=C
 def to_state(carry: GearCarry, params: Params) -> State:
     """Back to (theta, phi, v_theta, v_phi): v_theta = R theta', v_phi = R sin(theta) phi' (strip: the chart map)."""
     q, q_dot = carry.derivatives[:, 0] + carry.position_low, carry.derivatives[:, 1]
-    if params.flat:
-        phi = jnp.mod(q[..., 0] / params.radius, 2 * jnp.pi)
-        theta = jnp.pi / 2 - q[..., 1] / params.radius
-        return State(theta, phi, -q_dot[..., 1], q_dot[..., 0], carry.active, carry.diameter, carry.mass)
-    theta = q[..., 0]
-    return State(theta, jnp.mod(q[..., 1], 2 * jnp.pi), params.radius * q_dot[..., 0],
-                 params.radius * jnp.sin(theta) * q_dot[..., 1], carry.active, carry.diameter, carry.mass)
+    theta, phi, v_theta, v_phi = params.surface.chart_of_generalized(q, q_dot)
+    return State(theta, phi, v_theta, v_phi, carry.active, carry.diameter, carry.mass)
 
 
 def positions(carry: GearCarry, params: Params):

@@ -41,8 +41,8 @@ from sphere_md.ablations import CHORD, chord_kick
 from sphere_md.forces import interactions
 from sphere_md.integrators.base import Integrator, StepInfo, register, resolve_neighbors
 from sphere_md.params import Params
-from sphere_md.space import angles_of, frame_of, from_embedded, safe_norm, sincos, spherical_frame, to_embedded
 from sphere_md.state import State
+from sphere_md.surfaces.sphere import angles_of, frame_of, spherical_frame
 
 
 @dataclass
@@ -58,33 +58,6 @@ class VerletCarry:
     ablation_power: jnp.ndarray       # an ablation's extra force power at the last evaluation (0 without one)
     radial_load: jnp.ndarray          # (N,) the chord family's radial load there (sphere_md.ablations), else 0
     spin: Any = None          # rotation.SpinCarry with Params(spin=True), else None
-
-
-def geodesic_drift(n, v, a, radius, dt):
-    """Move n along the great circle of its velocity for a time dt; transport v and a with it.
-
-    n(t) = n cos(w t) + v_hat sin(w t) with w = |v| / R, v(t) = |v| (v_hat cos(w t) - n sin(w t)); a tangent
-    vector a splits into (a . v_hat) v_hat, which turns with the geodesic, and the rest, which is constant.
-    n is renormalised and v, a re-projected on the tangent plane (only round-off is removed).
-    """
-    speed = safe_norm(v)
-    direction = v * jnp.where(speed > 0, 1.0 / jnp.where(speed > 0, speed, 1.0), 0.0)[..., None]
-    cos_a, sin_a = sincos(speed * dt / radius)
-    # Materialised once (where the compiler keeps barriers: sphere_md.simulation.advance on the CPU): XLA's CPU
-    # fusion would otherwise recompute the series in each of the nine output components.
-    speed, cos_a, sin_a = jax.lax.optimization_barrier((speed, cos_a, sin_a))
-    cos_a, sin_a = cos_a[..., None], sin_a[..., None]
-    new_direction = direction * cos_a - n * sin_a
-    n_new = n * cos_a + direction * sin_a
-    n_new = n_new / jnp.linalg.norm(n_new, axis=-1, keepdims=True)
-    v_new = speed[..., None] * new_direction
-    a_along = jnp.sum(a * direction, -1, keepdims=True)
-    a_new = a + a_along * (new_direction - direction)
-
-    def project(x):
-        return x - jnp.sum(x * n_new, -1, keepdims=True) * n_new
-
-    return n_new, project(v_new), project(a_new)
 
 
 def coordinate_drift(n, v, a, radius, dt):
@@ -138,7 +111,7 @@ def init(state: State, params: Params, t=0.0, neighbors=None) -> VerletCarry:
 
     ``neighbors``: a neighbor list valid at ``state`` (None = all pairs), passed to the forces.
     """
-    pos, vel = to_embedded(state.theta, state.phi, state.v_theta, state.v_phi, params.radius, params.flat)
+    pos, vel = params.surface.embed(state.theta, state.phi, state.v_theta, state.v_phi)
     zero = jnp.zeros((), pos.dtype)
     carry = VerletCarry(pos, vel, jnp.zeros_like(vel), zero, zero, state.active, state.diameter, state.mass, zero,
                         jnp.zeros_like(state.theta))
@@ -153,18 +126,18 @@ def init(state: State, params: Params, t=0.0, neighbors=None) -> VerletCarry:
 
 
 def _drift(carry: VerletCarry, v_half, params: Params, dt, omega_half=None):
-    """(positions, v_half, a_old) after the drift: straight on the strip (x periodic); on the sphere the
-    geodesic, the coordinate drift of the no-connection ablation, or with spin the rotation about J."""
-    if params.flat:
-        period = 2 * jnp.pi * params.radius
-        pos = carry.pos + dt * v_half
-        return pos.at[..., 0].set(jnp.mod(pos[..., 0], period)), v_half, carry.accel
+    """(positions, v_half, a_old) after the drift: the surface's free flight (the geodesic on the sphere, the
+    straight line on the strip), on a curved surface the coordinate drift of the no-connection ablation, or with
+    spin on it the rotation about J."""
+    surface = params.surface
+    if not surface.curved:
+        return surface.drift(carry.pos, v_half, carry.accel, dt)
     if omega_half is not None:
         return rotation.spin_drift(carry.pos, v_half, carry.accel, omega_half, carry.mass, carry.diameter,
                                    params.radius, dt)
     if params.ablation == "no-connection":
         return coordinate_drift(carry.pos, v_half, carry.accel, params.radius, dt)
-    return geodesic_drift(carry.pos, v_half, carry.accel, params.radius, dt)
+    return surface.drift(carry.pos, v_half, carry.accel, dt)
 
 
 def step(carry: VerletCarry, params: Params, t, dt, neighbors=None, second_order_velocity: bool = True):
@@ -177,7 +150,7 @@ def step(carry: VerletCarry, params: Params, t, dt, neighbors=None, second_order
     """
     if params.spin:
         return _step_spin(carry, params, t, dt, neighbors, second_order_velocity)
-    chord = params.ablation in CHORD and not params.flat
+    chord = params.ablation in CHORD and params.surface.curved
     gained = jnp.zeros((), carry.pos.dtype)          # KE an ablation's velocity rewrites add in this step
     v_half = carry.vel + 0.5 * dt * carry.accel
     if chord:
@@ -185,7 +158,7 @@ def step(carry: VerletCarry, params: Params, t, dt, neighbors=None, second_order
         gained = gained + kick
     v_before_drift = v_half
     pos, v_half, accel_old = _drift(carry, v_half, params, dt)
-    if params.ablation == "no-connection" and not params.flat:
+    if params.ablation == "no-connection" and params.surface.curved:
         # the coordinate drift keeps (theta', phi'), not |v|: its KE change is the ablation's
         gained = gained + 0.5 * jnp.sum(jnp.where(carry.active, carry.mass * (
             jnp.sum(v_half * v_half, -1) - jnp.sum(v_before_drift * v_before_drift, -1)), 0.0))
@@ -194,7 +167,7 @@ def step(carry: VerletCarry, params: Params, t, dt, neighbors=None, second_order
         v_pred = chord_kick(v_pred, carry.radial_load, carry.mass, carry.active, 0.5 * dt, params.ablation)[0]
     v_pred = v_pred + 0.5 * dt * accel_old if second_order_velocity else v_pred
     # The drift's outputs materialised before the pair loop gathers them (else the drift is fused into the gathers
-    # and recomputed per pair slot); see geodesic_drift.
+    # and recomputed per pair slot); see sphere_md.surfaces.sphere.geodesic_drift.
     pos, v_pred, v_half = jax.lax.optimization_barrier((pos, v_pred, v_half))
     neighbors = resolve_neighbors(neighbors, lambda: pos)
     inter = _evaluate(pos, v_pred, carry, params, t + dt, neighbors)
@@ -247,7 +220,7 @@ def positions(carry: VerletCarry, params: Params):
 
 
 def to_state(carry: VerletCarry, params: Params) -> State:
-    theta, phi, v_theta, v_phi = from_embedded(carry.pos, carry.vel, params.radius, params.flat)
+    theta, phi, v_theta, v_phi = params.surface.chart(carry.pos, carry.vel)
     omega = None if carry.spin is None else carry.spin.omega
     return State(theta, phi, v_theta, v_phi, carry.active, carry.diameter, carry.mass, omega)
 

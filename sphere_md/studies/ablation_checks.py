@@ -13,8 +13,14 @@ import os
 import numpy as np
 import xarray as xr
 
+from sphere_md.ensembles import member_params, simulate_members
+from sphere_md.initial import random_state
 from sphere_md.io import write_netcdf
 from sphere_md.params import Params
+from sphere_md.simulation import simulate
+from sphere_md.state import State
+from sphere_md.studies import checks
+from sphere_md.studies.collision import collision_table
 
 #: The audit of the mechanism issue: float64, N = 100, R = 6, t = 10, dt = 5e-4 and 2.5e-4.
 AUDIT = dict(n=100, radius=6.0, duration=10.0, dts=(5e-4, 2.5e-4), seed=0)
@@ -33,9 +39,6 @@ def audit_table(ablation: str, *, n=AUDIT["n"], radius=AUDIT["radius"], duration
     """KE + PE + W - E_inj over a run from random_state(seed), float64, at each dt: its max change (the
     residual), the scale max KE + W + |E_inj|, and E_inj (ablation_energy) at the end."""
     import jax
-
-    from sphere_md.initial import random_state
-    from sphere_md.simulation import simulate
 
     rows = {k: [] for k in ("residual", "scale", "ablation_energy_final", "dissipated_final", "max_kinetic_energy")}
     with jax.enable_x64(True):
@@ -65,9 +68,6 @@ def switch_on_table(raw_sweep: xr.Dataset, ablation: str, *, duration: float = S
     max_t [(KE - KE_rot)(t)] - (KE - KE_rot)(0), over N (the rigid rotation about z cannot be what the
     ablation creates: the correct model's settled state may hold one)."""
     import jax.numpy as jnp
-
-    from sphere_md.ensembles import member_params, simulate_members
-    from sphere_md.state import State
 
     a = raw_sweep.attrs
     dt = float(dt or a["dt"])
@@ -133,8 +133,6 @@ def column_checks_subprocess(column: str, out_dir: str, *, tiny: bool = False, r
 
 def column_checks(column: str, out_dir: str, *, tiny: bool = False, progress=None, raw_sweep_path=None) -> dict:
     """Write (once) every per-model experiment of ``column`` into ``out_dir``; return {kind: path}."""
-    from sphere_md.studies import checks
-    from sphere_md.studies.collision import collision_table
 
     params = Params(ablation=column)
     jobs = {

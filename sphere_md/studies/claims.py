@@ -27,6 +27,7 @@ import xarray as xr
 from scipy.ndimage import maximum_filter1d, minimum_filter1d
 from scipy.spatial import cKDTree
 
+from sphere_md.io import library_versions, write_netcdf
 from sphere_md.studies import plan
 
 SPLIT = ("rotation", "free", "interacting", "n_free")
@@ -148,7 +149,6 @@ def member_table(parts, *, value_dim: str, study: str, attrs: dict | None = None
     first = parts[0].attrs
     table.attrs.update({k: first[k] for k in ("dt", "gravity", "ablation", "x64", "integrator", "speed",
                                               "zero_momentum", "flat") if k in first})
-    from sphere_md.io import library_versions
 
     table.attrs.update(study=study, value_dim=value_dim, format="sphere_md", kind="claims_table", **library_versions(),
                        **(attrs or {}))
@@ -159,7 +159,6 @@ def member_table(parts, *, value_dim: str, study: str, attrs: dict | None = None
 
 def write_table(table: xr.Dataset, path: str) -> None:
     """The table as compressed float32 netCDF (atomic): energies to 7 digits are all the verdicts use."""
-    from sphere_md.io import write_netcdf
 
     out = table.copy()
     for name in TABLE_SERIES:

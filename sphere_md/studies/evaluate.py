@@ -15,8 +15,11 @@ import os
 
 import numpy as np
 
+from sphere_md.io import open_sphere_md
 from sphere_md.studies import judge, plan, statistics
+from sphere_md.studies import mechanism_verdict as mv
 from sphere_md.studies.ablation_checks import MODEL_CHECK_KINDS  # the per-model files: <kind>__<model>.nc
+from sphere_md.studies.mechanism_verdict import switch_on_row
 from sphere_md.studies.specs import reading_slug
 
 CHECK_FILES = ("check_fall.nc", "check_head_on.nc", "check_flat.nc", "fig4_collision.nc")
@@ -24,7 +27,6 @@ CHECK_FILES = ("check_fall.nc", "check_head_on.nc", "check_flat.nc", "fig4_colli
 
 def load_folder(out_dir: str) -> tuple[dict, dict]:
     """(tables by study name, check Datasets by file name) of a reproduction folder."""
-    from sphere_md.io import open_sphere_md
 
     tables = {}
     for path in sorted(glob.glob(os.path.join(out_dir, "table_*.nc"))):
@@ -194,8 +196,6 @@ def _model_checks(checks: dict, column: str) -> dict:
                             ablation_energy=[float(x) for x in ds.ablation_energy_final.values],
                             closes=bool(relative[0] <= 1e-3), converges=bool(ds.attrs["residual_ratio"] > 2.8))
     if f"switch_on__{column}.nc" in checks:
-        from sphere_md.studies.mechanism_verdict import switch_on_row
-
         ds = checks[f"switch_on__{column}.nc"]
         out["switch_on"] = switch_on_row(ds.rise_per_disk.values, ds.radius.values)
     return out
@@ -205,7 +205,6 @@ def evaluate_mechanism(metrics: dict, rows: dict, checks: dict, columns: list, s
     """The mechanism grid's section: per model the dt / 2 and Gear comparisons, its checks, how many of its
     members a guard stopped, and the closing paragraph's facts (:mod:`sphere_md.studies.mechanism_verdict`).
     ``study_columns``: the model of each study (its table's ``column``)."""
-    from sphere_md.studies import mechanism_verdict as mv
 
     study_columns = study_columns or {}
     per_model, closing_input = {}, {}

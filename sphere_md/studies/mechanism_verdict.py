@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from sphere_md.ablations import VERLET_ONLY
 from sphere_md.studies import plan, statistics
 
 #: The paper's four claims as rows of plan.ROWS, per radius protocol: each claim holds when all its rows are
@@ -72,7 +73,6 @@ def _combine(parts: list) -> str:
 def variant_rows(metrics: dict, column: str) -> dict:
     """``plateau_vs_dt`` (late KE at dt / 2 against dt on the same values) and ``verlet_vs_gear`` (the paper's
     fourth check: late and peak KE, Gear against Verlet), each per base sweep and combined."""
-    from sphere_md.ablations import VERLET_ONLY
 
     out = {}
     for key, variant, quantities in (("plateau_vs_dt", "halfdt", ("ke_late",)),

@@ -10,8 +10,10 @@ import os
 
 import numpy as np
 
+from sphere_md.io import atomic_output
 from sphere_md.studies import evaluate as ev
 from sphere_md.studies import plan
+from sphere_md.validation import InputError
 
 
 def _g(x, digits=3) -> str:
@@ -384,12 +386,9 @@ def render(m: dict) -> str:
 
 def report_from_dir(out_dir: str) -> str:
     """Re-judge a reproduction folder from its files: write metrics.json and REPORT.md; return the report."""
-    from sphere_md.io import atomic_output
 
     tables, checks = ev.load_folder(out_dir)
     if not tables:
-        from sphere_md.validation import InputError
-
         raise InputError(f"{out_dir!r} holds no table_*.nc file: run `sphere-md reproduce --out {out_dir}` first")
     metrics = ev.evaluate(tables, checks)
     text = render(metrics)

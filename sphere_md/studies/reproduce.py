@@ -16,9 +16,12 @@ import time
 import numpy as np
 import xarray as xr
 
+from sphere_md import plots
 from sphere_md._version import __version__
 from sphere_md.io import write_netcdf
-from sphere_md.studies import plan, runner, specs
+from sphere_md.studies import ablation_checks, checks, plan, runner, specs
+from sphere_md.studies.collision import collision_table
+from sphere_md.studies.mechanism import collision_data
 from sphere_md.studies.report import report_from_dir
 
 
@@ -29,8 +32,6 @@ def _log(progress, message):
 
 def _checks(grid, out_dir, progress) -> None:
     """The paper's checks and the Fig. 4 collision, each written once (they take seconds to a minute)."""
-    from sphere_md.studies import checks
-    from sphere_md.studies.collision import collision_table
 
     tiny = grid.name == "tiny"
     jobs = {
@@ -55,7 +56,6 @@ def _checks(grid, out_dir, progress) -> None:
 
 def _model_checks(grid, out_dir, progress) -> None:
     """The mechanism grid's per-model checks, collision, audit and switch-on (:mod:`sphere_md.studies.ablation_checks`)."""
-    from sphere_md.studies import ablation_checks
 
     raw = os.path.join(out_dir, "raw", f"{plan.radius_study_name('latitude')}__0.nc")
     for column in ("none", *grid.ablations):
@@ -69,7 +69,6 @@ def _model_checks(grid, out_dir, progress) -> None:
 
 def mechanism_figure(out_dir, tables, grid) -> None:
     """KE(t) of every model at the smallest and largest R (fixed latitude) and N: mechanism_ke.png."""
-    from sphere_md import plots
 
     columns = []
     for title, name_of, values in (("R", lambda c: plan.radius_study_name("latitude", c), grid.radii),
@@ -116,8 +115,6 @@ ROWS = (("kinetic_energy", "total kinetic energy [m g d]"), ("interacting", "int
 def figures(out_dir, tables, grid, progress, raw_dir=None) -> None:
     """Figs. 1-4 into ``out_dir`` (Fig. 1 needs the raw fixed-latitude sweep, in ``raw_dir`` or ``out_dir/raw``;
     Fig. 4 simulates one oblique collision)."""
-    from sphere_md import plots
-    from sphere_md.studies.mechanism import collision_data
 
     _log(progress, "figures")
     radius_cols = [dict(title=text, legend_title="R [d]", **_curves(tables[f"radius_{p}"], "R", ROWS))

@@ -21,6 +21,9 @@ import time
 import xarray as xr
 
 from sphere_md._version import __version__
+from sphere_md.ensembles import sweep
+from sphere_md.io import open_sphere_md, write_netcdf
+from sphere_md.params import Params
 from sphere_md.studies import claims, specs
 from sphere_md.validation import InputError
 
@@ -36,7 +39,6 @@ def _check_signature(path: str, expected: str) -> xr.Dataset | None:
     """The file at ``path`` if it exists with the expected signature; None if absent; InputError if mismatched."""
     if not os.path.exists(path):
         return None
-    from sphere_md.io import open_sphere_md
 
     ds = open_sphere_md(path)
     found = ds.attrs.get("reproduce_signature")
@@ -59,17 +61,12 @@ def _stale_table(path: str, expected: str) -> bool:
 
 
 def _params(part: specs.Part):
-    from sphere_md.params import Params
-
     return Params().replace(**dict(part.changes))
 
 
 def run_part(part: specs.Part, path: str, sig: str, resume: xr.Dataset | None = None) -> xr.Dataset:
     """Run one part in this process (checkpointing to ``path``) and write the complete file; return it."""
     import numpy as np
-
-    from sphere_md.ensembles import sweep
-    from sphere_md.io import write_netcdf
 
     attrs = {"reproduce_signature": sig}
 
@@ -91,7 +88,6 @@ def run_part(part: specs.Part, path: str, sig: str, resume: xr.Dataset | None = 
 def _run_part_subprocess(part: specs.Part, path: str, sig: str) -> xr.Dataset:
     """The part in a fresh Python process (float64 parts, and every part of a grid run isolated: jaxlib's JIT
     memory ran out after ~60 compiled programs in one process, "LLVM ERROR: Unable to allocate section memory")."""
-    from sphere_md.io import open_sphere_md
 
     env = dict(os.environ, JAX_ENABLE_X64="1" if part.x64 else "0")
     command = [sys.executable, "-m", "sphere_md.studies.runner", json.dumps(part.to_dict()), path, sig]
@@ -151,7 +147,6 @@ def main(argv=None) -> int:
 
     part = specs.Part.from_dict(json.loads(part_json))
     jax.config.update("jax_enable_x64", bool(part.x64))
-    from sphere_md.io import open_sphere_md
 
     resume = open_sphere_md(path) if os.path.exists(path) else None
     run_part(part, path, sig, resume=resume)

@@ -12,6 +12,7 @@ from __future__ import annotations
 import dataclasses
 import math
 
+from sphere_md.ablations import VERLET_ONLY
 from sphere_md.studies import plan
 
 
@@ -158,7 +159,6 @@ def variant_name(base: str, variant: str) -> str:
 def variant_studies(grid, study: Study) -> list:
     """The dt / 2 and Gear reruns of ``study``'s smallest and largest values (``grid.variant_replicas``
     replicas, the same seeds, float32); no Gear study for an ablation Gear cannot carry."""
-    from sphere_md.ablations import VERLET_ONLY
 
     out = []
     for variant in VARIANTS:
