@@ -35,7 +35,7 @@ import numpy as np
 import xarray as xr
 
 from sphere_md.forces import contact_pair_terms
-from sphere_md.io import open_sphere_md
+from sphere_md.io import open_sphere_md, static_params_from_attrs
 from sphere_md.params import LEAF_NAMES, Params, band_area, band_width, theta_bounds
 from sphere_md.state import State, make_state
 
@@ -479,8 +479,7 @@ def params_from_dataset(ds_or_path) -> Params:
             leaves[name] = getattr(defaults, name)
         else:
             leaves[name] = math.radians(float(value)) if name == "latitude" else float(value)
-    return Params(**leaves, flat=bool(int(_value(ds, "flat", 0))), clamp_normal=bool(int(_value(ds, "clamp_normal", 0))),
-                  contact_law=str(_value(ds, "contact_law", "linear")), ablation=str(_value(ds, "ablation", "none")))
+    return static_params_from_attrs(ds.attrs).replace(**leaves)
 
 
 def state_from_dataset(ds_or_path, record: int | None = None) -> State:

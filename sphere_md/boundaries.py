@@ -15,7 +15,7 @@ import jax.numpy as jnp
 from sphere_md.params import Params, theta_bounds, wall_damping
 
 
-def outside_band(pos, active, params: Params, t):
+def _parallels_outside_band(pos, active, params: Params, t):
     """Per disk, whether its centre is outside the band at time t (a wall gap < 0 in :func:`wall_terms`).
 
     Without the polar angle, on the surface's level coordinate that decreases with theta (z = cos(theta) for the
@@ -70,7 +70,7 @@ def _wall_law(theta, e_theta, vel, active, diameter, mass, params: Params, t):
             (push_bottom, push_top))
 
 
-def wall_terms(pos, vel, active, diameter, mass, params: Params, t, with_pushes: bool = False):
+def _parallels_wall_terms(pos, vel, active, diameter, mass, params: Params, t, with_pushes: bool = False):
     """Soft frictionless parallels: (force (N, 3), dissipated power, injected power, elastic energy, gaps (N,)),
     and the walls' normal forces (bottom, top) (N,) each when ``with_pushes``."""
     theta, e_theta = params.surface.polar_angle(pos)
@@ -79,7 +79,7 @@ def wall_terms(pos, vel, active, diameter, mass, params: Params, t, with_pushes:
     return out + (pushes,) if with_pushes else out
 
 
-def listed_wall_terms(force, pos, vel, diameter, mass, params: Params, t, wall_disks, wall_mask):
+def _parallels_listed_wall_terms(force, pos, vel, diameter, mass, params: Params, t, wall_disks, wall_mask):
     """``force`` (N, 3) plus the walls' force, and the dissipated power, injected power and elastic energy of
     :func:`wall_terms`, from the disks of a wall list alone (``wall_disks`` (W,) int32, ascending, padded with
     N - 1; ``wall_mask`` (W,): a real slot of an active disk).  Equal to wall_terms' when the list holds every
@@ -94,7 +94,7 @@ def listed_wall_terms(force, pos, vel, diameter, mass, params: Params, t, wall_d
     return force, -jnp.sum(power), jnp.sum(injected), jnp.sum(energy)
 
 
-def near_walls(pos, active, diameter, params: Params, margin):
+def _parallels_near_walls(pos, active, diameter, params: Params, margin):
     """Per disk, whether its centre is within d_i / 2 + ``margin`` [d] of a parallel (the bottom one widened by
     the drive amplitude |A|, so that the test holds at every phase of the drive): the wall list's test."""
     theta, _ = params.surface.polar_angle(pos)
@@ -102,3 +102,64 @@ def near_walls(pos, active, diameter, params: Params, margin):
     reach = 0.5 * diameter + margin
     return active & ((params.radius * (theta - theta_top) < reach)
                      | (params.radius * (theta_bot - theta) < reach + jnp.abs(params.drive_amplitude)))
+
+
+class Parallels:
+    """The band's two parallels at latitudes -L and +L (``params.latitude``), the bottom one driven: the walls
+    of the sphere's band and of the strip (module docstring)."""
+
+    outside = staticmethod(_parallels_outside_band)
+    wall_terms = staticmethod(_parallels_wall_terms)
+    listed_wall_terms = staticmethod(_parallels_listed_wall_terms)
+    near_walls = staticmethod(_parallels_near_walls)
+
+
+class NoWalls:
+    """No boundary (a closed surface such as the whole sphere): no wall force, no disk outside, none near a wall."""
+
+    @staticmethod
+    def outside(pos, active, params: Params, t):
+        return jnp.zeros_like(active)
+
+    @staticmethod
+    def wall_terms(pos, vel, active, diameter, mass, params: Params, t, with_pushes: bool = False):
+        zero = jnp.zeros((), pos.dtype)
+        zeros = jnp.zeros(pos.shape[:1], pos.dtype)
+        out = (jnp.zeros_like(pos), zero, zero, zero, jnp.full(pos.shape[:1], jnp.inf, pos.dtype))
+        return out + ((zeros, zeros),) if with_pushes else out
+
+    @staticmethod
+    def listed_wall_terms(force, pos, vel, diameter, mass, params: Params, t, wall_disks, wall_mask):
+        zero = jnp.zeros((), pos.dtype)
+        return force, zero, zero, zero
+
+    @staticmethod
+    def near_walls(pos, active, diameter, params: Params, margin):
+        return jnp.zeros_like(active)
+
+
+def boundary_of(params: Params):
+    """The boundary of the run's surface: :class:`Parallels` where it has walls (``surface.walls``), else
+    :class:`NoWalls`."""
+    return Parallels if params.surface.walls else NoWalls
+
+
+def outside_band(pos, active, params: Params, t):
+    """Per disk, whether its centre is outside the band at time t (a wall gap < 0 in :func:`wall_terms`)."""
+    return boundary_of(params).outside(pos, active, params, t)
+
+
+def wall_terms(pos, vel, active, diameter, mass, params: Params, t, with_pushes: bool = False):
+    """The walls: (force (N, 3), dissipated power, injected power, elastic energy, gaps (N,)), and the walls'
+    normal forces (bottom, top) (N,) each when ``with_pushes``."""
+    return boundary_of(params).wall_terms(pos, vel, active, diameter, mass, params, t, with_pushes)
+
+
+def listed_wall_terms(force, pos, vel, diameter, mass, params: Params, t, wall_disks, wall_mask):
+    """``force`` plus the walls' force over a wall list, and the walls' powers and energy (the Parallels' docs)."""
+    return boundary_of(params).listed_wall_terms(force, pos, vel, diameter, mass, params, t, wall_disks, wall_mask)
+
+
+def near_walls(pos, active, diameter, params: Params, margin):
+    """Per disk, whether its centre is within d_i / 2 + ``margin`` [d] of a wall: the wall list's test."""
+    return boundary_of(params).near_walls(pos, active, diameter, params, margin)

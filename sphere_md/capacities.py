@@ -145,14 +145,13 @@ def run_capacities(params: Params, state, skin: float) -> dict:
     # at most the equator's 2 pi R / ny (the chart's cells are narrowest there, sphere_md.neighbors)
     grid = nl.grid_for(params, cutoff)
     r_max = _max(params.radius)
-    across = 2.0 * r_max * _max(params.latitude) / grid[0]
-    around = 2.0 * math.pi * r_max / grid[1]
+    across, around = type(surface)(r_max).cell_dimensions(_max(params.latitude), grid)
     # the longest parallel a wall can be (the top one of the widest band; every level alike on the strip)
     parallel = float(type(surface)(r_max).parallel_length(math.pi / 2 - _min(params.latitude)))
     cell = min(cell_bound(across, around, min_distance), n_slots)
 
     width = d_max / 2 + contact_skin + _max(np.abs(np.asarray(params.drive_amplitude)))
-    walls = min(2 * wall_bound(parallel, width, min_distance), n_slots)
+    walls = min(2 * wall_bound(parallel, width, min_distance), n_slots) if surface.walls else 1
     return dict(cell_capacity=int(cell), max_neighbors=int(row), max_pairs=int(pairs), max_contacts=int(contacts),
                 max_walls=int(walls))
 

@@ -48,7 +48,15 @@ from sphere_md.initial import (
     random_state,
 )
 from sphere_md.integrators import get_integrator
-from sphere_md.io import FORMAT_NAME, SERIES_ATTRS, FileFormatError, attr_value, library_versions, params_attrs
+from sphere_md.io import (
+    FORMAT_NAME,
+    SERIES_ATTRS,
+    FileFormatError,
+    attr_value,
+    library_versions,
+    params_attrs,
+    static_params_from_attrs,
+)
 from sphere_md.params import LEAF_NAMES, Params
 from sphere_md.simulation import (
     DEFAULT_SKIN,
@@ -60,6 +68,7 @@ from sphere_md.simulation import (
     choose_chunk,
     initial_carry,
     observe,
+    recorded_series,
     regrow_neighbors,
     resolve_pairs,
     scan_records,
@@ -342,8 +351,7 @@ def simulate_members(params: Params, states: State | None, *, steps: int, dt: fl
     n_padded = -(-n_members // n_devices) * n_devices
     dev_params = _to_devices(_pad_members(params, n_padded), sharding)
     dt_arr, t0_arr = jnp.asarray(dt, dtype), jnp.asarray(t0, dtype)
-    series_names = (list(SERIES) + ["max_pair_power"] + (["kinetic_energy_spin"] if params.spin else [])
-                    + (list(TRAJECTORY_SERIES) if trajectory else []))
+    series_names = recorded_series(params, trajectory)
     # disk slots per member: (M, N) state fields, or the (M, N, ...) leaves of the integrator carry
     leaf = states.theta[0] if carry is None else jax.tree_util.tree_leaves(carry.integrator)[0][0]
     n_slots = int(np.shape(leaf)[0])
@@ -426,6 +434,8 @@ def members_dataset(result: MembersResult, *, params: Params, radii, ns, replica
     data["max_pair_dissipative_power"] = (MEMBER_DIMS + ("time",), _member_reshape(series["max_pair_power"], grid))
     if "kinetic_energy_spin" in series:   # spin: sum I omega^2 / 2 (total_energy includes it)
         data["kinetic_energy_spin"] = (MEMBER_DIMS + ("time",), _member_reshape(series["kinetic_energy_spin"], grid))
+    for name, dims in params.surface.extra_series.items():
+        data[name] = (MEMBER_DIMS + ("time",) + dims, _member_reshape(series[name], grid))
     if "trajectory_theta" in series:
         for name in TRAJECTORY_SERIES:
             data[name] = (MEMBER_DIMS + ("time", "particle"), _member_reshape(series[name], grid))
@@ -604,8 +614,7 @@ def resume_sweep(ds: xr.Dataset, *, callback=None, shard: bool = True, attrs: di
         raise FileFormatError(f"{where} is a 64-bit run; resume it with jax x64 enabled (--x64)")
     radii, ns, replicas = cfg["radii"], cfg["ns"], cfg["replicas"]
     n_members, n_max = len(radii) * len(ns) * replicas, max(ns)
-    static = Params(flat=bool(int(a["flat"])), clamp_normal=bool(int(a["clamp_normal"])),
-                    contact_law=str(a["contact_law"]), ablation=str(a["ablation"]), spin=bool(int(a.get("spin", 0))))
+    static = static_params_from_attrs(a)
     params_template = dataclasses.replace(static, **{k: np.zeros(n_members, np.float64) for k in LEAF_NAMES})
     batched_params = ckpt.from_variables(ds, params_template, "params", where)
     integrator = str(a["integrator"])
@@ -616,8 +625,7 @@ def resume_sweep(ds: xr.Dataset, *, callback=None, shard: bool = True, attrs: di
     carry = ckpt.from_variables(ds, template, "carry", where)
     grid_shape = (len(radii), len(ns), replicas)
     previous = {"time": ds.time.values}
-    names = (list(SERIES) + ["max_pair_power"] + (["kinetic_energy_spin"] if static.spin else [])
-             + (list(TRAJECTORY_SERIES) if int(a["trajectory"]) else []))
+    names = recorded_series(static, bool(int(a["trajectory"])))
     for name in names:
         var = "max_pair_dissipative_power" if name == "max_pair_power" else name
         if var == "ablation_energy" and var not in ds and str(a.get("ablation", "none")) == "none":

@@ -162,13 +162,13 @@ def place_disks(params: Params, n: int, rng: np.random.Generator, diameter=1.0,
         raise PlacementError(
             f"{n} disks of {what} fill {fraction:.3f} of the band's area, above the placement "
             f"limit {max_area_fraction}; use at most {int(max_area_fraction / fraction * n)} disks or a wider band")
-    margin = sizes / (2 * radius)
-    half = lat - margin
+    surface = type(params.surface)(radius)
+    half = surface.placement_half(lat, sizes)
     if np.any(half < 0):
         d_max = float(np.max(sizes))
         raise PlacementError(f"the band ({2 * radius * lat:.3g} d wide) is narrower than one disk diameter ({d_max:g})")
     theta_lo, theta_hi = np.pi / 2 - half, np.pi / 2 + half
-    band = type(params.surface)(radius).placement_region(half)
+    band = surface.placement_region(half)
     theta = band.sample_theta(rng, half, n)
     phi = rng.uniform(0.0, 2 * np.pi, n)
     if n < 2:
@@ -181,15 +181,18 @@ def place_disks(params: Params, n: int, rng: np.random.Generator, diameter=1.0,
     return np.clip(theta, theta_lo, theta_hi), phi
 
 
-def random_velocities(params: Params, theta, rng: np.random.Generator, speed: float, zero_momentum: bool):
-    """(v_theta, v_phi): speed ``speed`` in uniformly random tangent directions (see the module docstring)."""
+def random_velocities(params: Params, theta, rng: np.random.Generator, speed: float, zero_momentum: bool,
+                      phi=None):
+    """(v_theta, v_phi): speed ``speed`` in uniformly random tangent directions (see the module docstring).
+
+    With ``zero_momentum`` the surface removes the rigid rotation its dynamics conserve (L_z on the band, P_x on
+    the strip; ``phi`` is needed where it removes more than L_z), then the RMS speed is restored."""
     n = theta.shape[0]
     angle = rng.uniform(0.0, 2 * np.pi, n)
     v_theta, v_phi = speed * np.cos(angle), speed * np.sin(angle)
     if zero_momentum and n > 1:
-        lever = type(params.surface)(float(params.radius)).axis_lever(np.asarray(theta, np.float64))
-        omega = np.sum(lever * v_phi) / np.sum(lever**2)
-        v_phi = v_phi - omega * lever
+        surface = type(params.surface)(float(params.radius))
+        v_theta, v_phi = surface.host_remove_rotation(np.asarray(theta, np.float64), phi, v_theta, v_phi)
         rms = np.sqrt(np.mean(v_theta**2 + v_phi**2))
         if rms > 0:
             v_theta, v_phi = v_theta * speed / rms, v_phi * speed / rms
@@ -218,7 +221,7 @@ def random_state(params: Params, n: int, *, seed: int = 0, speed: float = 1.0, z
     """
     rng = np.random.default_rng(seed)
     theta, phi = place_disks(params, n, rng, diameter, max_area_fraction)
-    v_theta, v_phi = random_velocities(params, theta, rng, speed, zero_momentum)
+    v_theta, v_phi = random_velocities(params, theta, rng, speed, zero_momentum, phi)
     dtype = dtype or jnp.zeros(()).dtype
     diameters = np.broadcast_to(np.asarray(diameter, np.float64), (n,))
     masses = diameters**2 if mass is None else np.broadcast_to(np.asarray(mass, np.float64), (n,))

@@ -17,6 +17,7 @@ import numpy as np
 import xarray as xr
 
 from sphere_md._version import __version__
+from sphere_md.params import Params
 from sphere_md.state import State, make_state
 
 FORMAT_NAME = "sphere_md"
@@ -60,6 +61,16 @@ def attr_value(value):
     return value
 
 
+def static_params_from_attrs(attrs) -> Params:
+    """The Params of a file's static choices (surface, clamp_normal, contact_law, ablation, spin), every leaf at its
+    default: the one reading of them for resume, sweeps and analysis (a file without ``surface`` predates it: its
+    ``flat`` says strip or band)."""
+    surface = str(attrs.get("surface", "strip" if int(attrs.get("flat", 0)) else "band"))
+    return Params(surface_name=surface, clamp_normal=bool(int(attrs.get("clamp_normal", 0))),
+                  contact_law=str(attrs.get("contact_law", "linear")), ablation=str(attrs.get("ablation", "none")),
+                  spin=bool(int(attrs.get("spin", 0))))
+
+
 def params_attrs(params) -> dict:
     """The model options of contract.md as attributes (latitude in degrees)."""
     return {
@@ -74,6 +85,7 @@ def params_attrs(params) -> dict:
         "drive_amplitude": float(params.drive_amplitude),
         "drive_frequency": float(params.drive_frequency),
         "flat": int(params.flat),
+        "surface": params.surface_name,
         "clamp_normal": int(params.clamp_normal),
         "contact_law": params.contact_law,
         "ablation": params.ablation,
@@ -100,6 +112,8 @@ def to_xarray(result, attrs: dict | None = None) -> xr.Dataset:
         data["max_pair_dissipative_power"] = ("time", np.asarray(series["max_pair_power"]))
     if "kinetic_energy_spin" in series:   # --spin: sum I omega^2 / 2 (total_energy includes it)
         data["kinetic_energy_spin"] = ("time", np.asarray(series["kinetic_energy_spin"]))
+    for name, dims in result.params.surface.extra_series.items():
+        data[name] = (("time",) + dims, np.asarray(series[name]))
     state = result.final_state
     for name in ("theta", "phi", "v_theta", "v_phi", "diameter", "mass"):
         data[name] = ("particle", np.asarray(getattr(state, name)))

@@ -91,6 +91,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import itertools
 import math
 
 import jax
@@ -102,7 +103,7 @@ from sphere_md.ablations import ablated_pair_end, reach_margin
 from sphere_md.boundaries import near_walls
 from sphere_md.laws import contact_pair_forces, normal_and_shear, pair_constants
 from sphere_md.pair_loops import deepest, no_ablation
-from sphere_md.params import LEAF_NAMES, Params, theta_bounds
+from sphere_md.params import LEAF_NAMES, Params
 
 # Cells are made this much wider than the cutoff, so that round-off in the cell index (float32 theta, phi)
 # can never separate a pair closer than the cutoff by two cells.
@@ -361,64 +362,61 @@ def _aligned(slots: int) -> int:
 
 
 def _chart_extents(params: Params, cutoff):
-    """Chart lengths of the band [d]: across (2 R L) and around (2 pi R sin(theta_min'), strip 2 pi R)."""
-    theta_top, _ = theta_bounds(params)
-    across = 2.0 * params.radius * params.latitude
-    # the parallel nearest the pole the cells reach: the narrowest cells (every level alike on the strip)
-    around = params.surface.parallel_length(jnp.clip(theta_top - cutoff / params.radius, 0.0, jnp.pi / 2))
-    return across, around
+    """Chart lengths of the cells' axes [d] (the surface's cell chart; the band's: across 2 R L, around
+    2 pi R sin(theta_min'), strip 2 pi R)."""
+    return params.surface.cell_extents(params.latitude, cutoff)
 
 
-def grid_for(params: Params, cutoff: float) -> tuple[int, int]:
-    """Static (nx, ny) for the band(s) of ``params`` (host; leaves may be arrays over ensemble members).
+def grid_for(params: Params, cutoff: float) -> tuple[int, ...]:
+    """Static cell counts per chart axis for the band(s) of ``params`` (host; leaves may be arrays over ensemble
+    members).
 
     The smallest band decides, so every member's cells are at least ``cutoff`` (times a round-off safety
-    factor) wide in both chart directions.
+    factor) wide along every chart axis.
     """
-    across, around = _chart_extents(params, jnp.asarray(cutoff))
+    extents = _chart_extents(params, jnp.asarray(cutoff))
     width = cutoff * _CELL_SAFETY
-    nx = max(1, math.floor(float(np.min(np.asarray(across))) / width))
-    ny = max(1, math.floor(float(np.min(np.asarray(around))) / width))
-    return nx, ny
+    return tuple(max(1, math.floor(float(np.min(np.asarray(extent))) / width)) for extent in extents)
 
 
 def _grid_ok(params: Params, cutoff, grid):
     """Traced check that this band's cells are at least the cutoff wide (always true for 1 or 2 cells)."""
-    nx, ny = grid
-    across, around = _chart_extents(params, cutoff)
     ok = jnp.asarray(True)
-    if nx > 2:
-        ok = ok & (across / nx >= cutoff)
-    if ny > 2:
-        ok = ok & (around / ny >= cutoff)
+    for count, extent in zip(grid, _chart_extents(params, cutoff), strict=True):
+        if count > 2:
+            ok = ok & (extent / count >= cutoff)
     return ok
 
 
 def _cell_coordinates(pos, params: Params, grid):
-    """Integer cell coordinates (ix across, iy around) of each disk, each (N,) int32."""
-    nx, ny = grid
-    theta_top, theta_bot = theta_bounds(params)
-    theta, phi = params.surface.cell_angles(pos)
-    fx = (theta - theta_top) / (theta_bot - theta_top)
-    fy = jnp.mod(phi, 2 * jnp.pi) / (2 * jnp.pi)
-    ix = jnp.clip(jnp.floor(fx * nx), 0, nx - 1).astype(jnp.int32)
-    iy = jnp.clip(jnp.floor(fy * ny), 0, ny - 1).astype(jnp.int32)
-    return ix, iy
+    """Integer cell coordinates of each disk along each chart axis (band: ix across, iy around), each (N,) int32."""
+    fractions = params.surface.cell_fractions(pos, params.latitude)
+    return tuple(jnp.clip(jnp.floor(f * count), 0, count - 1).astype(jnp.int32)
+                 for f, count in zip(fractions, grid, strict=True))
 
 
-def _stencil(grid):
-    """Static offsets (ox, oy) of the neighbouring cells, without duplicates when ny < 3."""
-    _, ny = grid
-    oys = (-1, 0, 1) if ny >= 3 else tuple(range(ny))
-    return [(ox, oy) for ox in (-1, 0, 1) for oy in oys]
+def _stencil(grid, periodic):
+    """Static offsets of the neighbouring cells, one per axis (3 x 3 on the band), without duplicates along a
+    periodic axis of fewer than 3 cells."""
+    offsets = [(tuple(range(count)) if count < 3 else (-1, 0, 1)) if wraps else (-1, 0, 1)
+               for count, wraps in zip(grid, periodic, strict=True)]
+    return list(itertools.product(*offsets))
+
+
+def _flat_cell(coordinates, grid):
+    """Row-major cell id of integer cell coordinates."""
+    cell = coordinates[0]
+    for c, count in zip(coordinates[1:], grid[1:], strict=True):
+        cell = cell * count + c
+    return cell
 
 
 def _cells(pos, active, params: Params, grid):
-    """Cell of each disk (inactive ones in the sentinel cell nx * ny), the sort order, starts and counts."""
-    nx, ny = grid
-    n_cells = nx * ny
-    ix, iy = _cell_coordinates(pos, params, grid)
-    cell = jnp.where(active, ix * ny + iy, n_cells).astype(jnp.int32)
+    """Cell coordinates of each disk, the sort order, starts and counts (inactive disks in the sentinel cell
+    prod(grid))."""
+    n_cells = math.prod(grid)
+    coordinates = _cell_coordinates(pos, params, grid)
+    cell = jnp.where(active, _flat_cell(coordinates, grid), n_cells).astype(jnp.int32)
     n = cell.shape[0]
     if (n_cells + 1) * n < 2**31:
         # One int32 key, cell * N + index, sorted alone: the same order as a stable argsort of the cells, and 4.5x
@@ -433,23 +431,28 @@ def _cells(pos, active, params: Params, grid):
     bounds = jnp.searchsorted(sorted_cell, jnp.arange(n_cells + 2, dtype=jnp.int32)).astype(jnp.int32)
     starts = bounds[:-1]
     counts = bounds[1:] - bounds[:-1]
-    return ix, iy, order, starts, counts
+    return coordinates, order, starts, counts
 
 
 def _candidates(pos, active, params: Params, grid, cell_capacity):
-    """Per disk, the disks of its 3 x 3 cells: (cand (N, S * C) int32, valid (N, S * C), max occupancy)."""
-    nx, ny = grid
+    """Per disk, the disks of its neighbouring cells: (cand (N, S * C) int32, valid (N, S * C), max occupancy)."""
     n = pos.shape[0]
+    periodic = params.surface.cell_periodic
     # Materialised (a barrier, kept in sphere_md.simulation.advance): fused into the gathers below, the cell
     # coordinates (two arctan2 polynomials) and the counts were recomputed for each of the 9 cells of each disk.
-    ix, iy, order, starts, counts = jax.lax.optimization_barrier(_cells(pos, active, params, grid))
-    stencil = _stencil(grid)
-    ox = jnp.array([o[0] for o in stencil], jnp.int32)
-    oy = jnp.array([o[1] for o in stencil], jnp.int32)
-    cx = ix[:, None] + ox[None, :]
-    cy = jnp.mod(iy[:, None] + oy[None, :], ny)
-    inside = (cx >= 0) & (cx < nx)
-    cell = jnp.where(inside, cx * ny + cy, 0)
+    coordinates, order, starts, counts = jax.lax.optimization_barrier(_cells(pos, active, params, grid))
+    stencil = _stencil(grid, periodic)
+    inside = jnp.ones((n, len(stencil)), bool)
+    shifted = []
+    for axis, (c, count, wraps) in enumerate(zip(coordinates, grid, periodic, strict=True)):
+        offset = jnp.array([o[axis] for o in stencil], jnp.int32)
+        moved = c[:, None] + offset[None, :]
+        if wraps:
+            moved = jnp.mod(moved, count)
+        else:
+            inside = inside & (moved >= 0) & (moved < count)
+        shifted.append(moved)
+    cell = jnp.where(inside, _flat_cell(shifted, grid), 0)
     count = jnp.where(inside, counts[cell], 0)                                      # (N, S)
     slot = jnp.arange(cell_capacity, dtype=jnp.int32)
     valid = (slot[None, None, :] < count[:, :, None]) & active[:, None, None]      # (N, S, C)
@@ -713,7 +716,7 @@ def _maybe_vmap(fn, batched):
 # same shapes (a resumed run, a redone chunk, an ensemble) compiles nothing.
 @functools.partial(jax.jit, static_argnames=("grid", "batched"))
 def _max_occupancy(pos, active, params, grid, batched):
-    return _maybe_vmap(lambda p, a, q: _cells(p, a, q, grid)[4][:-1].max(initial=0), batched)(pos, active, params)
+    return _maybe_vmap(lambda p, a, q: _cells(p, a, q, grid)[-1][:-1].max(initial=0), batched)(pos, active, params)
 
 
 @functools.partial(jax.jit, static_argnames=("grid", "cell_capacity", "batched"))
@@ -791,7 +794,7 @@ def allocate(pos, active, diameter, params: Params, skin: float = 0.3, capacity_
     # an ablation whose overlap is not the geodesic one sees pairs up to reach_margin closer (sphere_md.ablations)
     cutoff = d_max + float(skin) + float(np.max(np.asarray(reach_margin(params, d_max))))
     grid = grid_for(params, cutoff)
-    stencil_size = len(_stencil(grid))
+    stencil_size = len(_stencil(grid, params.surface.cell_periodic))
     if batched:
         params = _ensemble_params(params, pos.shape[0])
     cutoff_arr, skin_arr = jnp.asarray(cutoff, pos.dtype), jnp.asarray(skin, pos.dtype)

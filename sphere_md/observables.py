@@ -26,16 +26,12 @@ def kinetic_energy(state: State):
     return 0.5 * jnp.sum(_active_mass(state) * (state.v_theta**2 + state.v_phi**2), axis=-1)
 
 
-def _lever_arm(state: State, params: Params):
-    return params.surface.axis_lever(state.theta)
-
-
 def angular_momentum_z(state: State, params: Params):
-    """L_z = sum m R sin(theta) v_phi on the sphere; P_x = sum m v_x on the strip."""
-    return jnp.sum(_active_mass(state) * _lever_arm(state, params) * state.v_phi, axis=-1)
+    """L_z = sum m R sin(theta) v_phi on the sphere; P_x = sum m v_x on the strip (``params.surface``'s)."""
+    return params.surface.angular_momentum_z(state)
 
 
 def kinetic_energy_rotation(state: State, params: Params):
-    """L_z^2 / (2 sum m rho^2): the part of the KE a rigid rotation about z (strip: uniform drift) carries."""
-    inertia = jnp.sum(_active_mass(state) * _lever_arm(state, params) ** 2, axis=-1)
-    return angular_momentum_z(state, params) ** 2 / (2.0 * jnp.where(inertia > 0, inertia, 1.0))
+    """The part of the KE a rigid rotation carries: L_z^2 / (2 sum m rho^2) about z on the band (strip: uniform
+    drift); (1/2) L . I^-1 L on a surface that conserves the whole L (``params.surface``'s)."""
+    return params.surface.kinetic_energy_rotation(state)

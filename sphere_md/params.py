@@ -15,7 +15,7 @@ import math
 import jax.numpy as jnp
 
 from sphere_md._pytree import dataclass, static_field
-from sphere_md.surfaces import Sphere, Strip, Surface
+from sphere_md.surfaces import SURFACES, Surface
 
 CONTACT_LAWS = ("linear", "hertz")
 ABLATIONS = ("none", "no-connection", "frame-difference", "radial-to-tangential", "norm-kept-projection",
@@ -43,7 +43,10 @@ class Params:
                         paper's frictionless parallels)
 
     Static (part of the compiled program):
-      flat          the R -> infinity limit: a strip periodic along the band, same width 2 R latitude
+      flat          the R -> infinity limit: a strip periodic along the band, same width 2 R latitude (the
+                    same as surface_name="strip", kept for earlier versions)
+      surface_name  the surface, a name of :data:`sphere_md.surfaces.SURFACES`: "band" (the paper's sphere),
+                    "strip" (the flat limit); ``params.surface`` is the object
       clamp_normal  clamp the normal force at zero (no dashpot pull), as most DEM codes do
       contact_law   "linear" (the paper's simplified Hertz, force K_n delta) or "hertz" (K_n delta^(3/2))
       ablation      "none", or one of the mistakes of physics.md section 3 (science only; sphere_md.ablations)
@@ -67,21 +70,36 @@ class Params:
     k_t: jnp.ndarray = 0.0
     wall_friction: jnp.ndarray = 0.0
     flat: bool = static_field(default=False)
+    surface_name: str = static_field(default="band")
     clamp_normal: bool = static_field(default=False)
     contact_law: str = static_field(default="linear")
     ablation: str = static_field(default="none")
     spin: bool = static_field(default=False)
     pair_backward: str = static_field(default="autodiff")
 
+    def __post_init__(self):
+        # flat=True is the strip by its earlier name: the two fields always agree
+        if self.surface_name not in SURFACES:
+            raise ValueError(f"surface_name must be one of {', '.join(SURFACES)}, got {self.surface_name!r}")
+        if self.flat and self.surface_name not in ("band", "strip"):
+            raise ValueError(f"flat=True is the strip; it contradicts surface_name={self.surface_name!r}")
+        if self.flat:
+            object.__setattr__(self, "surface_name", "strip")
+        object.__setattr__(self, "flat", self.surface_name == "strip")
+
     @property
     def surface(self) -> Surface:
         """The surface of the run (:mod:`sphere_md.surfaces`), built on this Params' radius leaf: every
         geometric question (embedding, pair geometry, drift, cells, areas) goes to it, never to ``flat``."""
-        return Strip(self.radius) if self.flat else Sphere(self.radius)
+        return SURFACES[self.surface_name](self.radius)
 
     def replace(self, **changes) -> Params:
         import dataclasses
 
+        if "flat" in changes and "surface_name" not in changes:   # flat=False from the strip is the band again
+            changes["surface_name"] = "strip" if changes["flat"] else ("band" if self.flat else self.surface_name)
+        if "surface_name" in changes and "flat" not in changes:
+            changes["flat"] = changes["surface_name"] == "strip"
         return dataclasses.replace(self, **changes)
 
     def astype(self, dtype) -> Params:

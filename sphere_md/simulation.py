@@ -51,6 +51,13 @@ SERIES = ("kinetic_energy", "potential_energy", "total_energy", "dissipated_ener
 # Per-disk series recorded with ``trajectory=True``: positions and velocities (time, particle).
 TRAJECTORY_SERIES = ("trajectory_theta", "trajectory_phi", "trajectory_v_theta", "trajectory_v_phi")
 
+
+def recorded_series(params: Params, trajectory: bool) -> list[str]:
+    """The names of a run's records, in order: SERIES, the pair-power monitor, the spin's KE with spin, the
+    surface's own (:attr:`sphere_md.surfaces.base.Surface.extra_series`), the trajectory when kept."""
+    return (list(SERIES) + ["max_pair_power"] + (["kinetic_energy_spin"] if params.spin else [])
+            + list(params.surface.extra_series) + (list(TRAJECTORY_SERIES) if trajectory else []))
+
 FAULTS = {
     1: "non-finite position or velocity",
     2: "overlap deeper than half a diameter",
@@ -200,6 +207,7 @@ def observe(carry: SimCarry, params: Params, t, integrator: str, trajectory: boo
         "kinetic_energy_rotation": kinetic_energy_rotation(state, params),
         "max_pair_power": inter.max_pair_power,
         **extra,
+        **params.surface.extra_observables(state),
     }
     if trajectory:
         record["trajectory_theta"] = state.theta

@@ -56,13 +56,17 @@ def validate_params(params: Params) -> Params:
         raise InputError(f"pair_backward must be one of {', '.join(PAIR_BACKWARDS)}, got {params.pair_backward!r}")
     lat = math.radians(lat_deg)
     width = 2 * radius * lat
-    if width < 1.0:
+    surface = params.surface
+    if surface.walls and width < 1.0:
         raise InputError(f"the band must be at least one disk diameter wide: 2 R latitude = {width:.4g} d "
                          f"(radius {radius:g}, latitude {lat_deg:g} deg); widen it")
-    if params.surface.curved:
-        if radius <= 1.0 / math.pi:
-            raise InputError(f"radius must exceed d / pi = {1 / math.pi:.4f} so a disk is smaller than half a "
-                             f"great circle, got {radius:g}")
+    if not surface.walls and params.drive_amplitude:
+        raise InputError(f"the surface {surface.name!r} has no walls to vibrate: drive_amplitude must be 0, got "
+                         f"{float(params.drive_amplitude):g}")
+    if surface.curved and radius <= 1.0 / math.pi:
+        raise InputError(f"radius must exceed d / pi = {1 / math.pi:.4f} so a disk is smaller than half a "
+                         f"great circle, got {radius:g}")
+    if surface.curved and surface.walls:
         pole_gap = radius * (math.pi / 2 - lat)
         if pole_gap < 1.0:
             raise InputError(f"latitude {lat_deg:g} deg leaves {pole_gap:.3g} d between the parallels and the poles "
@@ -81,6 +85,13 @@ def check_ablation_integrator(ablation: str, integrator: str) -> None:
     if ablation in VERLET_ONLY and not integrator.startswith("verlet"):
         raise InputError(f"the {ablation} ablation is a velocity rewrite of Verlet's kicks with no continuous-time "
                          f"form: use --integrator verlet, not {integrator!r}")
+
+
+def check_surface_integrator(params: Params, integrator: str) -> None:
+    """Gear integrates the surface's generalized coordinates: refuse it on a surface without a global chart."""
+    if integrator == "gear" and not params.surface.gear_coordinates:
+        raise InputError(f"--integrator gear integrates (theta, phi), which are singular at the poles the surface "
+                         f"{params.surface.name!r} crosses: use --integrator verlet (it works on the embedding)")
 
 
 def validate_run_options(steps, dt, record_every, n=None, speed=None):

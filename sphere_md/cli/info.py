@@ -12,7 +12,7 @@ import numpy as np
 
 from sphere_md.io import open_sphere_md
 
-PARAMETER_KEYS = ("radius", "n", "latitude", "band_width", "flat", "k_n", "gamma_n", "gamma_s", "mu",
+PARAMETER_KEYS = ("radius", "n", "latitude", "band_width", "flat", "surface", "k_n", "gamma_n", "gamma_s", "mu",
                   "wall_restitution", "gravity", "drive_amplitude", "drive_frequency", "integrator", "clamp_normal",
                   "contact_law", "ablation", "dt", "steps", "record_every", "seed", "speed", "zero_momentum", "x64")
 

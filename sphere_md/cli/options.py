@@ -7,7 +7,8 @@ import math
 
 from sphere_md.initial import bidisperse_diameters_for  # noqa: F401  (the CLI's name for it)
 from sphere_md.params import ABLATIONS, CONTACT_LAWS, Params
-from sphere_md.validation import InputError, check_ablation_integrator, check_range
+from sphere_md.surfaces import SURFACES
+from sphere_md.validation import InputError, check_ablation_integrator, check_range, check_surface_integrator
 
 # Geometry options default to None so that an explicit value can be told from the default (for --init).
 MODEL_DEFAULTS = dict(radius=10.0, n=100, latitude=45.0, k_n=2000.0, gamma_n=25.0, gamma_s=25.0, mu=0.45,
@@ -50,7 +51,10 @@ def add_model_options(parser: argparse.ArgumentParser, geometry: bool = True, n:
     g.add_argument("--wall-restitution", type=_float, default=MODEL_DEFAULTS["wall_restitution"],
                    help="restitution of a head-on impact on a parallel (0.75)")
     g.add_argument("--gravity", type=_float, default=MODEL_DEFAULTS["gravity"], help="g along -z (1)")
-    g.add_argument("--flat", action="store_true", help="the R -> infinity limit: a periodic flat strip, same width")
+    g.add_argument("--flat", action="store_true", help="the R -> infinity limit: a periodic flat strip, same width "
+                                                       "(= --surface strip)")
+    g.add_argument("--surface", choices=tuple(SURFACES), default="band",
+                   help="the surface: band (the paper's band of the sphere, default), strip (its flat limit)")
     g.add_argument("--integrator", default="verlet",
                    help="verlet (geodesic velocity Verlet, default), verlet-half (dashpots at the half-step "
                         "velocity, as LAMMPS fix nve) or gear")
@@ -160,12 +164,25 @@ def params_from_args(args, radius: float, latitude_deg: float) -> Params:
     elif getattr(args, "k_t", 0.0) or getattr(args, "wall_friction", 0.0):
         raise InputError("--k-t and --wall-friction act only with --spin; add --spin or drop them")
     check_ablation_integrator(args.ablation, args.integrator)
-    return Params(radius=radius, latitude=math.radians(latitude_deg), k_n=args.k_n, gamma_n=args.gamma_n,
-                  gamma_s=args.gamma_s, mu=args.mu, wall_restitution=args.wall_restitution, gravity=args.gravity,
-                  drive_amplitude=args.drive_amplitude, drive_frequency=args.drive_frequency, flat=args.flat,
-                  clamp_normal=args.clamp_normal, contact_law=args.contact_law, ablation=args.ablation,
-                  spin=bool(getattr(args, "spin", False)), k_t=getattr(args, "k_t", 0.0),
-                  wall_friction=getattr(args, "wall_friction", 0.0))
+    params = Params(radius=radius, latitude=math.radians(latitude_deg), k_n=args.k_n, gamma_n=args.gamma_n,
+                    gamma_s=args.gamma_s, mu=args.mu, wall_restitution=args.wall_restitution, gravity=args.gravity,
+                    drive_amplitude=args.drive_amplitude, drive_frequency=args.drive_frequency,
+                    surface_name=surface_of_args(args),
+                    clamp_normal=args.clamp_normal, contact_law=args.contact_law, ablation=args.ablation,
+                    spin=bool(getattr(args, "spin", False)), k_t=getattr(args, "k_t", 0.0),
+                    wall_friction=getattr(args, "wall_friction", 0.0))
+    check_surface_integrator(params, args.integrator)
+    return params
+
+
+def surface_of_args(args) -> str:
+    """The surface the options name: --surface, with --flat the strip (refused beside another surface)."""
+    surface = getattr(args, "surface", "band")
+    if getattr(args, "flat", False):
+        if surface not in ("band", "strip"):
+            raise InputError(f"--flat is --surface strip; it contradicts --surface {surface}")
+        return "strip"
+    return surface
 
 
 def run_attrs(args) -> dict:

@@ -29,13 +29,21 @@ from sphere_md.cli.options import (
     parse_bidisperse,
     resolve_latitude,
     run_attrs,
+    surface_of_args,
 )
 from sphere_md.initial import FORCED_AREA_FRACTION, MAX_AREA_FRACTION, random_state
 from sphere_md.integrators import available
-from sphere_md.io import FileFormatError, open_sphere_md, read_final_state, to_xarray, write_netcdf
-from sphere_md.params import LEAF_NAMES, Params
+from sphere_md.io import (
+    FileFormatError,
+    open_sphere_md,
+    read_final_state,
+    static_params_from_attrs,
+    to_xarray,
+    write_netcdf,
+)
+from sphere_md.params import LEAF_NAMES
 from sphere_md.records import records_done
-from sphere_md.simulation import SERIES, TRAJECTORY_SERIES, checkpoint_template, resolve_pairs, simulate, spring_slots_of
+from sphere_md.simulation import checkpoint_template, recorded_series, resolve_pairs, simulate, spring_slots_of
 from sphere_md.state import State
 from sphere_md.validation import (
     InputError,
@@ -105,8 +113,10 @@ def geometry_from_init(args):
         raise InputError(f"latitude {lat_given:g} deg contradicts the --init file's latitude {latitude:g} deg")
     if args.n is not None and args.n != state.n:
         raise InputError(f"--n {args.n} contradicts the --init file's {state.n} disks; drop --n")
-    if bool(int(attrs.get("flat", 0))) != bool(args.flat):
-        raise InputError(f"--init file has flat = {attrs.get('flat')}: give --flat exactly when the file is a strip")
+    surface = static_params_from_attrs(attrs).surface_name
+    if surface != surface_of_args(args):
+        raise InputError(f"--init file is on the surface {surface!r}, the options give {surface_of_args(args)!r}: give "
+                         f"--surface {surface} (or --flat for the strip) exactly as the file was written")
     return state, radius, latitude
 
 
@@ -197,7 +207,7 @@ def check_version(attrs, where: str):
 
 # ------------------------------------------------------------------------------------------------ the command
 RUN_RESUME_OPTIONS = ("radius", "n", "latitude", "band_width", "k_n", "gamma_n", "gamma_s", "mu", "wall_restitution",
-                      "gravity", "drive_amplitude", "drive_frequency", "flat", "integrator", "clamp_normal",
+                      "gravity", "drive_amplitude", "drive_frequency", "flat", "surface", "integrator", "clamp_normal",
                       "contact_law", "ablation", "zero_momentum", "steps", "dt", "record_every", "seed", "speed",
                       "x64", "trajectory", "checkpoint_every", "pairs", "bidisperse")
 _NOT_CARRIED = ("status", "wall_time_s", "sphere_md_version", "jax_version", "jaxlib_version", "jax_md_version")
@@ -283,8 +293,7 @@ def _resumed_run(args):
     check_output_path(out)
     enable_x64_for(a)
     dtype = np.dtype(np.float64 if int(a["x64"]) else np.float32)
-    static = Params(flat=bool(int(a["flat"])), clamp_normal=bool(int(a["clamp_normal"])),
-                    contact_law=str(a["contact_law"]), ablation=str(a["ablation"]), spin=bool(int(a.get("spin", 0))))
+    static = static_params_from_attrs(a)
     params = ckpt.from_variables(ds, static.replace(**{k: np.zeros((), np.float64) for k in LEAF_NAMES}), "params",
                                  where)
     try:
@@ -297,8 +306,7 @@ def _resumed_run(args):
     # with spin the springs' history has the length of the list's pairs at the checkpoint (its capacities)
     template = checkpoint_template(state, params.astype(dtype), integrator, spring_slots_of(ds))
     carry = ckpt.from_variables(ds, template, "carry", where)
-    names = (list(SERIES) + ["max_pair_power"] + (["kinetic_energy_spin"] if static.spin else [])
-             + (list(TRAJECTORY_SERIES) if int(a["trajectory"]) else []))
+    names = recorded_series(static, bool(int(a["trajectory"])))
     previous = {"time": ds.time.values}
     for name in names:
         var = "max_pair_dissipative_power" if name == "max_pair_power" else name

@@ -105,7 +105,8 @@ def _resume_values(ds) -> dict:
     """{option dest: the file's value} for the contradiction check of --resume."""
     a = ds.attrs
     values = {k: a.get(k) for k in ("k_n", "gamma_n", "gamma_s", "mu", "wall_restitution", "gravity", "drive_amplitude",
-                                    "drive_frequency", "flat", "integrator", "clamp_normal", "contact_law", "ablation",
+                                    "drive_frequency", "flat", "surface", "integrator", "clamp_normal", "contact_law",
+                                    "ablation",
                                     "zero_momentum", "steps", "dt", "record_every", "seed", "speed", "x64",
                                     "trajectory", "checkpoint_every", "replicas", "pairs", "spin", "k_t",
                                     "wall_friction", "bidisperse")}

@@ -174,6 +174,9 @@ def init(state: State, params: Params, t=0.0, neighbors=None) -> GearCarry:
     ``neighbors``: a neighbor list valid at ``state`` (None = all pairs); the start-up difference moves the disks
     by ~ 1e-3 t_c |v|, far inside any skin, so the same list serves it.
     """
+    if not params.surface.gear_coordinates:
+        raise ValueError(f"Gear integrates (theta, phi), singular at the poles the surface {params.surface.name!r} "
+                         "crosses: use the verlet integrator")
     return _initial_carry(state, params, jnp.asarray(t, state.theta.dtype), neighbors)
 
 

@@ -28,6 +28,8 @@ flat one).
 
 from __future__ import annotations
 
+import math
+
 import jax.numpy as jnp
 import numpy as np
 
@@ -46,6 +48,70 @@ class Surface:
     name: str = ""
     #: whether the surface is curved (the paper's ablations need curvature)
     curved: bool = True
+    #: whether the band's two parallels bound it (sphere_md.boundaries.Parallels; else NoWalls)
+    walls: bool = True
+    #: whether Gear's generalized coordinates (:meth:`generalized`) cover every position the disks reach
+    gear_coordinates: bool = True
+
+    # --- the neighbor list's cell chart (sphere_md.neighbors): the band's, by default ---------------------------
+    #: per chart axis, whether the cells wrap around (the band: across no, along the parallels yes)
+    cell_periodic = (False, True)
+
+    def cell_extents(self, latitude, cutoff):
+        """Chart lengths of the cell axes [d]: across the band 2 R L, along it the parallel nearest the pole the
+        cells reach, theta_min' = theta_top - cutoff / R (the narrowest cells; every level alike on the strip).
+
+        The chart X = R (theta - theta_top), Y = R sin(theta_min') phi never exceeds geodesic distances in
+        [theta_min', pi - theta_min'] (sphere_md.neighbors), so cells at least the cutoff wide hold every close pair
+        in neighbouring cells."""
+        theta_top = jnp.pi / 2 - latitude
+        across = 2.0 * self.radius * latitude
+        around = self.parallel_length(jnp.clip(theta_top - cutoff / self.radius, 0.0, jnp.pi / 2))
+        return across, around
+
+    def cell_fractions(self, pos, latitude):
+        """Per disk, its fractional chart coordinates in [0, 1) along each cell axis (clipped by the caller)."""
+        theta, phi = self.cell_angles(pos)
+        theta_top, theta_bot = jnp.pi / 2 - latitude, jnp.pi / 2 + latitude
+        return (theta - theta_top) / (theta_bot - theta_top), jnp.mod(phi, 2 * jnp.pi) / (2 * jnp.pi)
+
+    def cell_dimensions(self, latitude, grid):
+        """Host: lengths (a, b) [d] of a rectangle at least as large as any cell of ``grid``: across 2 R L / nx,
+        along at most the equator's 2 pi R / ny (the cells are narrowest near the parallels)."""
+        return 2.0 * float(self.radius) * float(latitude) / grid[0], 2.0 * math.pi * float(self.radius) / grid[1]
+
+    # --- momenta of rigid rotation (sphere_md.observables) --------------------------------------------------------
+    #: series this surface records beyond contract.md's (name -> trailing dims); the whole sphere adds
+    #: ``angular_momentum`` (component)
+    extra_series: dict = {}
+
+    def angular_momentum_z(self, state):
+        """L_z = sum m rho v_phi over the active disks, rho = :meth:`axis_lever` (the strip: P_x)."""
+        mass = jnp.where(state.active, state.mass, 0.0)
+        return jnp.sum(mass * self.axis_lever(state.theta) * state.v_phi, axis=-1)
+
+    def kinetic_energy_rotation(self, state):
+        """L_z^2 / (2 sum m rho^2): the KE a rigid rotation about z with that L_z carries (strip: a drift)."""
+        mass = jnp.where(state.active, state.mass, 0.0)
+        inertia = jnp.sum(mass * self.axis_lever(state.theta) ** 2, axis=-1)
+        return self.angular_momentum_z(state) ** 2 / (2.0 * jnp.where(inertia > 0, inertia, 1.0))
+
+    def extra_observables(self, state):
+        """The values of :attr:`extra_series` at ``state`` (none on the band and the strip)."""
+        return {}
+
+    # --- placement (host) -----------------------------------------------------------------------------------------
+    def placement_half(self, latitude, sizes):
+        """Half-width [rad] of the zone a centre of diameter d_i may occupy, |theta - pi/2| <= L - d_i / 2R (scalar
+        or per disk; negative when the band is narrower than the disk)."""
+        return latitude - sizes / (2 * float(self.radius))
+
+    def host_remove_rotation(self, theta, phi, v_theta, v_phi):
+        """(v_theta, v_phi) without the rigid rotation about z (equal masses): v_phi - Omega rho with
+        Omega = sum rho v_phi / sum rho^2, rho = :meth:`axis_lever` (the strip: the mean drift)."""
+        lever = self.axis_lever(theta)
+        omega = np.sum(lever * v_phi) / np.sum(lever**2)
+        return v_theta, v_phi - omega * lever
 
     def speed_of(self, vel):
         """|v| of embedded velocities (..., 3) [d / time]."""

@@ -139,6 +139,7 @@ class Sphere(Surface):
 
     name = "band"
     curved = True
+    walls = True
 
     # --- chart <-> embedding ----------------------------------------------------------------------------
     def embed(self, theta, phi, v_theta, v_phi):

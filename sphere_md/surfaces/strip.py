@@ -71,6 +71,7 @@ class Strip(Surface):
 
     name = "strip"
     curved = False
+    walls = True
 
     def embed(self, theta, phi, v_theta, v_phi):
         """(theta, phi, v_theta, v_phi) -> ((x, y, 0), (v_phi, -v_theta, 0))."""
