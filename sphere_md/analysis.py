@@ -35,7 +35,7 @@ import numpy as np
 import xarray as xr
 
 from sphere_md.forces import contact_pair_terms
-from sphere_md.io import open_sphere_md, static_params_from_attrs
+from sphere_md.io import latitude_of_attrs, open_sphere_md, static_params_from_attrs
 from sphere_md.params import LEAF_NAMES, Params, band_area, band_width, theta_bounds
 from sphere_md.state import State, make_state
 
@@ -85,11 +85,14 @@ class _Active:
         self.surface = type(params.surface)(self.radius)
         self.pos, self.vel = _bucketed(lambda t, p, u, w: _embed(self.surface, t, p, u, w),
                                        self.theta, self.phi, self.v_theta, self.v_phi)
-        theta_top, theta_bot = (float(x) for x in theta_bounds(params))
+        # the band between the parallels (a closed surface: pole to pole)
+        theta_top, theta_bot = (float(x) for x in theta_bounds(params)) if self.surface.walls else (0.0, math.pi)
         self.theta_top, self.theta_bot = theta_top, theta_bot
-        # Distance of each centre from the top and bottom parallels, along the meridian [d].
-        self.gap_top = self.radius * (self.theta - theta_top)
-        self.gap_bottom = self.radius * (theta_bot - self.theta)
+        # Distance of each centre from the top and bottom parallels, along the meridian [d] (infinite on a
+        # surface without walls: no disk is in a wall layer)
+        walls = self.surface.walls
+        self.gap_top = self.radius * (self.theta - theta_top) if walls else np.full(self.n, np.inf)
+        self.gap_bottom = self.radius * (theta_bot - self.theta) if walls else np.full(self.n, np.inf)
 
     def scatter(self, values, fill=np.nan):
         """Per-active-disk values -> per-slot array (inactive slots get ``fill``)."""
@@ -232,6 +235,8 @@ def coordination(state: State, params: Params) -> xr.Dataset:
 
 def _accessible_band(a: _Active, margin: float):
     """(lo, hi) of the coordinate the centres are uniform in: z = cos(theta) on the sphere, y on the strip."""
+    if not a.surface.walls:   # a closed surface: every level is open to the centres
+        return a.surface.host_uniform_level(np.pi), a.surface.host_uniform_level(0.0)
     top, bot = a.theta_top + margin / a.radius, a.theta_bot - margin / a.radius
     return a.surface.host_uniform_level(bot), a.surface.host_uniform_level(top)
 
@@ -477,8 +482,10 @@ def params_from_dataset(ds_or_path) -> Params:
         value = _value(ds, name)
         if value is None:
             leaves[name] = getattr(defaults, name)
+        elif name == "latitude":
+            leaves[name] = latitude_of_attrs({"latitude": value}, defaults.latitude)
         else:
-            leaves[name] = math.radians(float(value)) if name == "latitude" else float(value)
+            leaves[name] = float(value)
     return static_params_from_attrs(ds.attrs).replace(**leaves)
 
 

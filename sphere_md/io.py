@@ -71,11 +71,19 @@ def static_params_from_attrs(attrs) -> Params:
                   spin=bool(int(attrs.get("spin", 0))))
 
 
+def latitude_of_attrs(attrs, default: float = math.radians(45.0)) -> float:
+    """The latitude [rad] a file's attributes give (stored in degrees), ``default`` where it is "none" (a surface
+    without parallels)."""
+    value = attrs.get("latitude", "none")
+    return default if isinstance(value, str) and value == "none" else math.radians(float(value))
+
+
 def params_attrs(params) -> dict:
     """The model options of contract.md as attributes (latitude in degrees)."""
     return {
         "radius": float(params.radius),
-        "latitude": math.degrees(float(params.latitude)),
+        # "none" on a surface without parallels (contract.md)
+        "latitude": math.degrees(float(params.latitude)) if params.surface.walls else "none",
         "k_n": float(params.k_n),
         "gamma_n": float(params.gamma_n),
         "gamma_s": float(params.gamma_s),

@@ -54,7 +54,8 @@ def add_model_options(parser: argparse.ArgumentParser, geometry: bool = True, n:
     g.add_argument("--flat", action="store_true", help="the R -> infinity limit: a periodic flat strip, same width "
                                                        "(= --surface strip)")
     g.add_argument("--surface", choices=tuple(SURFACES), default="band",
-                   help="the surface: band (the paper's band of the sphere, default), strip (its flat limit)")
+                   help="the surface: " + ", ".join(f"{name} ({cls.description})" for name, cls in SURFACES.items())
+                        + "; default band")
     g.add_argument("--integrator", default="verlet",
                    help="verlet (geodesic velocity Verlet, default), verlet-half (dashpots at the half-step "
                         "velocity, as LAMMPS fix nve) or gear")

@@ -35,6 +35,7 @@ from sphere_md.initial import FORCED_AREA_FRACTION, MAX_AREA_FRACTION, random_st
 from sphere_md.integrators import available
 from sphere_md.io import (
     FileFormatError,
+    latitude_of_attrs,
     open_sphere_md,
     read_final_state,
     static_params_from_attrs,
@@ -105,7 +106,7 @@ def geometry_from_init(args):
     """(State, radius, latitude_deg) from --init, refusing geometry options that contradict the file."""
 
     state, attrs = read_final_state(args.init)
-    radius, latitude = float(attrs["radius"]), float(attrs["latitude"])
+    radius, latitude = float(attrs["radius"]), math.degrees(latitude_of_attrs(attrs))
     if args.radius is not None and not math.isclose(args.radius, radius, rel_tol=1e-12):
         raise InputError(f"--radius {args.radius:g} contradicts the --init file's radius {radius:g}; drop --radius")
     lat_given = resolve_latitude(args, radius) if (args.latitude is not None or args.band_width is not None) else None

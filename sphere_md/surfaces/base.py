@@ -44,8 +44,9 @@ def array_module(*values):
 class Surface:
     """Base class of the surfaces (:mod:`sphere_md.surfaces.sphere`, :mod:`sphere_md.surfaces.strip`)."""
 
-    #: the name ``--surface`` gives it (contract.md)
+    #: the name ``--surface`` gives it (contract.md), and what it is, for the CLI's help
     name: str = ""
+    description: str = ""
     #: whether the surface is curved (the paper's ablations need curvature)
     curved: bool = True
     #: whether the band's two parallels bound it (sphere_md.boundaries.Parallels; else NoWalls)

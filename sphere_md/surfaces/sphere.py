@@ -138,6 +138,7 @@ class Sphere(Surface):
     radius: jnp.ndarray = 10.0
 
     name = "band"
+    description = "the paper's band of the sphere between two parallels"
     curved = True
     walls = True
 

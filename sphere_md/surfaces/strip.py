@@ -70,6 +70,7 @@ class Strip(Surface):
     radius: jnp.ndarray = 10.0
 
     name = "strip"
+    description = "its flat limit, periodic along the band, = --flat"
     curved = False
     walls = True
 
