@@ -264,8 +264,11 @@ def _new_run(args):
     attrs = run_attrs(args)
     attrs["bidisperse"] = format_bidisperse(bidisperse)
     attrs["pairs"] = resolve_pairs(args.pairs, n, params.spin)  # the choice made, so that a resumed run makes the same
-    attrs.update(kind="run", n=n, latitude=latitude, init=args.init or "none", trajectory=int(args.trajectory),
-                 band_width=2 * radius * math.radians(latitude), checkpoint_every=every)
+    # a surface without parallels has no latitude nor band width (contract.md: "none")
+    walls = params.surface.walls
+    attrs.update(kind="run", n=n, latitude=latitude if walls else "none", init=args.init or "none",
+                 trajectory=int(args.trajectory), band_width=2 * radius * math.radians(latitude) if walls else "none",
+                 checkpoint_every=every)
     run = dict(steps=steps, dt=dt, record_every=record_every, integrator=args.integrator, trajectory=args.trajectory,
                chunk_steps=every, pairs=attrs["pairs"])
     return params, state, attrs, run, None, None, args.out
