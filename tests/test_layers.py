@@ -15,7 +15,7 @@ LAYERS = [
     # 0 foundations: pytrees, kernels, single-value checks, the cache, analysis of bare point sets
     {"_pytree", "_version", "backend", "inputs", "compile_cache", "defects", "records", "plots"},
     # 1 the geometry
-    {"surfaces", "surfaces.base", "surfaces.sphere", "surfaces.strip"},
+    {"surfaces", "surfaces.base", "surfaces.sphere", "surfaces.strip", "surfaces.full_sphere"},
     # 2 model data and files
     {"params", "state", "space", "io"},
     # 3 laws, walls, observables, placement, the model's validation

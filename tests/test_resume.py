@@ -33,6 +33,8 @@ SWEEP = ["sweep", "--x64", "--radii", "5,6", "--n", "6,10", "--replicas", "2", "
 SPIN = ["--spin", "--k-t", "1000", "--wall-friction", "0.3"]
 SPIN_RUN = [*RUN, *SPIN, "--n", "50", "--latitude", "20"]   # dense enough that every checkpoint holds springs
 SPIN_SWEEP = [*SWEEP, *SPIN]
+# the whole sphere (issue 20): disks falling to the south pole, no walls
+FULL_RUN = [*RUN, "--surface", "sphere-full", "--n", "30"]
 IGNORED_ATTRS = ("wall_time_s",)
 
 
@@ -90,15 +92,16 @@ def reference(tmp_path_factory):
     """Uninterrupted run and sweep files, written in this process by the same CLI."""
     folder = tmp_path_factory.mktemp("reference")
     files = {}
-    for kind, argv in (("run", RUN), ("sweep", SWEEP), ("spin-run", SPIN_RUN), ("spin-sweep", SPIN_SWEEP)):
+    for kind, argv in (("run", RUN), ("sweep", SWEEP), ("spin-run", SPIN_RUN), ("spin-sweep", SPIN_SWEEP),
+                       ("full-run", FULL_RUN)):
         files[kind] = str(folder / f"{kind}.nc")
         assert main([*argv, "--out", files[kind]]) == 0
     return files
 
 
-@pytest.mark.parametrize("kind", ["run", "sweep", "spin-sweep"])
+@pytest.mark.parametrize("kind", ["run", "sweep", "spin-sweep", "full-run"])
 def test_sigkill_then_resume_is_bitwise_the_uninterrupted_run(kind, reference, tmp_path):
-    argv = {"run": RUN, "sweep": SWEEP, "spin-sweep": SPIN_SWEEP}[kind]
+    argv = {"run": RUN, "sweep": SWEEP, "spin-sweep": SPIN_SWEEP, "full-run": FULL_RUN}[kind]
     out = str(tmp_path / f"{kind}.nc")
     code, err = _stop_at_checkpoint([*argv, "--out", out], out, signal.SIGKILL)
     assert code == -signal.SIGKILL, err
@@ -106,7 +109,7 @@ def test_sigkill_then_resume_is_bitwise_the_uninterrupted_run(kind, reference, t
         assert killed.attrs["status"] == "running"
         assert 1 < killed.sizes["time"] < 61
         assert any(name.startswith("checkpoint_carry_") for name in killed.variables)
-    proc = _resume([kind.removeprefix("spin-"), "--resume", out])
+    proc = _resume([kind.removeprefix("spin-").removeprefix("full-"), "--resume", out])
     assert f"wrote {out}" in proc.stdout
     _assert_same_file(out, reference[kind])
 

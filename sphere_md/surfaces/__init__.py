@@ -2,6 +2,7 @@
 
   Sphere   the sphere of radius R (the paper's band lives on it)      --surface band (default)
   Strip    the flat strip, the R -> infinity limit of the band        --surface strip (= --flat)
+  FullSphere  the whole sphere, no parallels, across the poles         --surface sphere-full
 
 A new surface is a module here with a class implementing :class:`Surface`, and its name in :data:`SURFACES`.
 """
@@ -9,11 +10,12 @@ A new surface is a module here with a class implementing :class:`Surface`, and i
 from __future__ import annotations
 
 from sphere_md.surfaces.base import Surface
+from sphere_md.surfaces.full_sphere import FullSphere
 from sphere_md.surfaces.sphere import Sphere, sphere_space
 from sphere_md.surfaces.strip import Strip, strip_space
 
 #: the surfaces by their ``--surface`` name
-SURFACES = {Sphere.name: Sphere, Strip.name: Strip}
+SURFACES = {Sphere.name: Sphere, Strip.name: Strip, FullSphere.name: FullSphere}
 
 
 def surface_named(name: str, radius) -> Surface:
@@ -24,4 +26,4 @@ def surface_named(name: str, radius) -> Surface:
         raise ValueError(f"surface must be one of {', '.join(SURFACES)}, got {name!r}") from None
 
 
-__all__ = ["SURFACES", "Sphere", "Strip", "Surface", "sphere_space", "strip_space", "surface_named"]
+__all__ = ["SURFACES", "FullSphere", "Sphere", "Strip", "Surface", "sphere_space", "strip_space", "surface_named"]
