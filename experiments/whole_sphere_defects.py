@@ -38,17 +38,17 @@ def default_n(radius: float, area_fraction: float = 0.8) -> int:
 
 
 def relaxed_packing(radius: float, n: int, seed: int) -> np.ndarray:
-    """Centres (n, 3) [d] of n unit disks on the whole sphere of radius ``radius`` [d], all pairs >= 1 apart."""
-    from sphere_md.initial import _relax
-    from sphere_md.surfaces import Sphere
+    """Centres (n, 3) [d] of n unit disks on the whole sphere of radius ``radius`` [d], all pairs >= 1 apart: the
+    placement of ``sphere-md run --surface sphere-full`` (uniform draw, FIRE relaxation of the overlaps)."""
+    import jax
 
-    rng = np.random.default_rng(seed)
-    band = Sphere(radius).placement_region(np.pi / 2)
-    theta, phi = np.arccos(rng.uniform(-1.0, 1.0, n)), rng.uniform(0.0, 2 * np.pi, n)
-    x = _relax(band, band.points(theta, phi), 1.0)
-    if x is None:
-        raise SystemExit(f"the relaxation of {n} disks on R = {radius} did not converge; use fewer disks")
-    return radius * x
+    jax.config.update("jax_enable_x64", True)   # the placement's float64 positions, kept as they are
+    import sphere_md as sm
+
+    params = sm.Params(surface_name="sphere-full", radius=radius)
+    state = sm.random_state(params, n=n, seed=seed, dtype=np.float64)
+    theta, phi = np.asarray(state.theta), np.asarray(state.phi)
+    return radius * np.stack([np.sin(theta) * np.cos(phi), np.sin(theta) * np.sin(phi), np.cos(theta)], -1)
 
 
 def _replace_via_temp(path: str, write):
