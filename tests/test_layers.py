@@ -21,7 +21,8 @@ LAYERS = [
     # 3 laws, walls, observables, placement, the model's validation
     {"rotation", "ablations", "laws", "boundaries", "observables", "energy", "initial", "validation"},
     # 4 pair loops and their lists
-    {"pair_loops", "neighbors", "pair_gradient", "capacities"},
+    {"pair_loops", "neighbors", "neighbors.constants", "neighbors.compaction", "neighbors.cells", "neighbors.tables",
+     "neighbors.verlet_list", "neighbors.pair_loop", "pair_gradient", "capacities"},
     # 5 the force model
     {"forces"},
     # 6 integrators

@@ -1,0 +1,430 @@
+"""The Verlet list: its state (NeighborList), builds, the skin tests and updates, allocation and re-allocation."""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from sphere_md._pytree import dataclass, static_field
+from sphere_md.ablations import reach_margin
+from sphere_md.boundaries import near_walls
+from sphere_md.neighbors.cells import (
+    _cells,
+    _chord_threshold,
+    _close_candidates,
+    _grid_ok,
+    _squared_chord,
+    _stencil,
+    grid_for,
+)
+from sphere_md.neighbors.compaction import _compact_rows, _exclusive_cumsum, _ranks_in_row
+from sphere_md.neighbors.constants import (
+    CONTACT_BUILD_FRACTION,
+    CONTACT_FRACTION,
+    CONTACT_MARGIN,
+    CONTACT_MULTIPLIER,
+    REBUILD_FRACTION,
+    SLOT_ALIGNMENT,
+)
+from sphere_md.neighbors.tables import PairTable, _near_pairs, contact_table, pair_table, spin_table, wall_table
+from sphere_md.params import LEAF_NAMES, Params
+
+
+@dataclass
+class NeighborList:
+    """A dense, symmetric neighbor list (per system; under vmap every leaf gets a leading member axis).
+
+    idx            (N, K) int32: the neighbours j of disk i (geodesic distance < cutoff at the last build),
+                   padded with N, each row in candidate order (cell by cell)
+    pair_i, pair_j (P,) int32: the half list, each pair of ``idx`` once with i < j, in row order, padded with
+                   N (P = max_pairs, static)
+    reference      (N, 3): positions at the last build
+    active         (N,) bool: the active mask at the last build
+    cutoff         d_max + skin [d], the list's radius
+    skin           [d]; a rebuild happens when an active disk has moved more than REBUILD_FRACTION skin
+    overflow       bool, sticky: some build exceeded a capacity (or the grid was too fine), or check_step found a
+                   disk further than skin / 2 from its reference position: re-allocate and redo
+    n_builds       number of builds since allocation (int32)
+    max_occupancy  the largest cell occupancy seen at any build (exact, also when over capacity)
+    max_count      the largest number of neighbours of a disk seen at any build (exact unless a cell overflowed)
+    max_pair_count the largest number of pairs seen at any build (exact unless a cell or a row overflowed)
+    max_step       the largest displacement of a disk within one step seen by :func:`check_step` [d] (R times the
+                   chord of the unit normals on the sphere, <= the geodesic; the distance on the strip)
+    max_contact_count  the largest number of contact-list pairs seen at any build of one (exact unless the half
+                   list overflowed)
+    n_contact_builds   number of contact-list builds since allocation (int32; each build of the list makes one)
+    max_wall_count     the largest number of wall-list disks seen at any build of one
+    table          the :class:`PairTable` the pair loop runs over, or None (inside the run loop only:
+                   :func:`sphere_md.simulation.scan_records` makes it at each rebuild and drops it at the end):
+                   the contact list when ``contact_capacity`` > 0 and the model has no spin, else the half list
+    cell_capacity  static: slots per cell
+    grid           static: (nx, ny), cells across the band (theta) and along it (phi)
+    contact_capacity   static: slots of the contact list (0: the run loop's pair loop runs over the half list)
+    wall_capacity      static: slots of the wall list that comes with the contact list (0: none, the wall law
+                       runs over every disk)
+    """
+
+    idx: jnp.ndarray
+    pair_i: jnp.ndarray
+    pair_j: jnp.ndarray
+    reference: jnp.ndarray
+    active: jnp.ndarray
+    cutoff: jnp.ndarray
+    skin: jnp.ndarray
+    overflow: jnp.ndarray
+    n_builds: jnp.ndarray
+    max_occupancy: jnp.ndarray
+    max_count: jnp.ndarray
+    max_pair_count: jnp.ndarray
+    max_step: jnp.ndarray
+    max_contact_count: jnp.ndarray
+    n_contact_builds: jnp.ndarray
+    max_wall_count: jnp.ndarray
+    table: PairTable | None = None
+    cell_capacity: int = static_field(default=1)
+    grid: tuple = static_field(default=(1, 1))
+    contact_capacity: int = static_field(default=0)
+    wall_capacity: int = static_field(default=0)
+
+    @property
+    def max_neighbors(self) -> int:
+        """K, the static number of neighbour slots per disk."""
+        return self.idx.shape[-1]
+
+    @property
+    def max_pairs(self) -> int:
+        """P, the static number of slots of the half list."""
+        return self.pair_i.shape[-1]
+
+    @property
+    def contact_skin(self):
+        """The contact list's skin, CONTACT_FRACTION of the list's [d]."""
+        return CONTACT_FRACTION * self.skin
+
+    @property
+    def in_contact_mode(self) -> bool:
+        """Whether the list carries a contact list (its table has a reference): what the run loop's rules follow."""
+        return self.table is not None and self.table.reference is not None
+
+
+def _aligned(slots: int) -> int:
+    """``slots`` rounded up to a multiple of SLOT_ALIGNMENT."""
+    return -(-slots // SLOT_ALIGNMENT) * SLOT_ALIGNMENT
+
+
+def half_list(idx, max_pairs: int | None = None):
+    """The half list of a dense symmetric (N, K) list: (pair_i, pair_j, count), each pair once with i < j.
+
+    Pairs in row order (i ascending, then the row's order), padded with N to ``max_pairs`` slots (default
+    N K, which always suffices); ``count`` is the number of pairs (more than ``max_pairs``: the excess is
+    dropped and the caller flags an overflow).
+    """
+    n, k = idx.shape
+    max_pairs = n * k if max_pairs is None else max_pairs
+    rows = jnp.broadcast_to(jnp.arange(n, dtype=jnp.int32)[:, None], idx.shape)
+    owned = (idx < n) & (idx > rows)
+    per_row = jnp.sum(owned, axis=1, dtype=jnp.int32)
+    slot = jnp.where(owned, _exclusive_cumsum(per_row)[:, None] + _ranks_in_row(owned), max_pairs)
+    fill = jnp.full((max_pairs,), n, jnp.int32)
+    pair_i = fill.at[slot.reshape(-1)].set(rows.reshape(-1), mode="drop")
+    pair_j = fill.at[slot.reshape(-1)].set(idx.reshape(-1).astype(jnp.int32), mode="drop")
+    return pair_i, pair_j, jnp.sum(per_row)
+
+
+def _build(pos, active, params: Params, cutoff, grid, cell_capacity, max_neighbors, max_pairs):
+    """One build: (idx, pair_i, pair_j, overflow, max_occupancy, max_count, pair count) at these positions."""
+    n = pos.shape[0]
+    cand, close, max_occupancy = _close_candidates(pos, active, params, grid, cell_capacity, cutoff)
+    # Each row's neighbours in candidate order (cell by cell) in its first slots; a sort of the rows cost 6x more.
+    # The mask materialised first (a barrier: sphere_md.simulation.advance keeps them on the CPU): fused into the
+    # bit words' reduction, its distance computation ran 6x slower.
+    close = jax.lax.optimization_barrier(close)
+    count = jnp.sum(close, axis=1, dtype=jnp.int32)
+    idx = _compact_rows(cand, close, max_neighbors, n)
+    max_count = jnp.max(count, initial=0)
+    pair_i, pair_j, pair_count = half_list(idx, max_pairs)
+    overflow = ((max_occupancy > cell_capacity) | (max_count > max_neighbors) | (pair_count > max_pairs)
+                | ~_grid_ok(params, cutoff, grid))
+    return (idx, pair_i, pair_j, overflow, max_occupancy.astype(jnp.int32), max_count.astype(jnp.int32),
+            pair_count.astype(jnp.int32))
+
+
+def rebuild(nbrs: NeighborList, pos, active, params: Params, statics=None) -> NeighborList:
+    """Rebuild the list at ``pos`` now (jit/scan-safe); ``overflow`` is or-ed with this build's.
+
+    ``statics`` = (diameter, mass) of the disks: the rebuilt list then carries their :class:`PairTable` (its contact
+    list, :func:`rebuild_contacts`, when :func:`uses_contacts`).
+    """
+    idx, pair_i, pair_j, overflow, occupancy, count, pair_count = _build(
+        pos, active, params, nbrs.cutoff, nbrs.grid, nbrs.cell_capacity, nbrs.max_neighbors, nbrs.max_pairs)
+    nbrs = NeighborList(idx, pair_i, pair_j, pos, active, nbrs.cutoff, nbrs.skin, nbrs.overflow | overflow,
+                        nbrs.n_builds + 1, jnp.maximum(nbrs.max_occupancy, occupancy),
+                        jnp.maximum(nbrs.max_count, count), jnp.maximum(nbrs.max_pair_count, pair_count),
+                        nbrs.max_step, nbrs.max_contact_count, nbrs.n_contact_builds, nbrs.max_wall_count, None,
+                        nbrs.cell_capacity, nbrs.grid, nbrs.contact_capacity, nbrs.wall_capacity)
+    if statics is None:
+        return nbrs
+    if uses_contacts(nbrs, params):
+        return rebuild_contacts(nbrs, pos, active, params, statics)
+    if params.spin:
+        return dataclasses.replace(nbrs, table=spin_table(pair_i, pair_j, active, *statics))
+    return dataclasses.replace(nbrs, table=pair_table(pair_i, pair_j, active, *statics))
+
+
+def uses_contacts(nbrs: NeighborList, params: Params) -> bool:
+    """Whether the run loop's pair loop runs over a contact list (static): a contact capacity and no spin (the
+    model with spin keeps its tangential springs per half-list slot)."""
+    return nbrs.contact_capacity > 0 and not params.spin
+
+
+def rebuild_contacts(nbrs: NeighborList, pos, active, params: Params, statics) -> NeighborList:
+    """The list with its contact list rebuilt at ``pos`` from its half list (``statics`` = (diameter, mass)).
+
+    The half list must hold every pair closer than d_max + contact skin at ``pos``: true while every disk is within
+    (skin - contact skin) / 2 = 11/24 skin of the list's build (module docstring).
+    """
+    table, count = contact_table(nbrs.pair_i, nbrs.pair_j, pos, active, *statics, params, nbrs.contact_skin,
+                                 nbrs.contact_capacity)
+    overflow = count > nbrs.contact_capacity
+    wall_count = nbrs.max_wall_count
+    if nbrs.wall_capacity > 0:
+        wall_disks, wall_mask, wall_count = wall_table(pos, active, statics[0], params, nbrs.contact_skin,
+                                                       nbrs.wall_capacity)
+        table = dataclasses.replace(table, wall_disks=wall_disks, wall_mask=wall_mask)
+        overflow = overflow | (wall_count > nbrs.wall_capacity)
+    return dataclasses.replace(nbrs, table=table, overflow=nbrs.overflow | overflow,
+                               max_contact_count=jnp.maximum(nbrs.max_contact_count, count),
+                               max_wall_count=jnp.maximum(nbrs.max_wall_count, wall_count),
+                               n_contact_builds=nbrs.n_contact_builds + 1)
+
+
+def needs_rebuild(nbrs: NeighborList, pos, active, params: Params, fraction: float = REBUILD_FRACTION):
+    """True when an active disk has moved more than ``fraction`` skin (geodesic) since the last build, or the mask
+    changed."""
+    # chord > threshold <=> geodesic > fraction skin (monotone); the threshold errs on the early side.
+    moved2 = _squared_chord(nbrs.reference, pos, params)
+    limit2 = _chord_threshold(params, fraction * nbrs.skin, pos.dtype, widen=False)
+    return jnp.any(active & (moved2 > limit2)) | jnp.any(active != nbrs.active)
+
+
+def update(nbrs: NeighborList, pos, active, params: Params, axis_name=None, statics=None) -> NeighborList:
+    """The list for a force evaluation at ``pos``: itself if no disk moved more than REBUILD_FRACTION skin (with a
+    contact list: its contact list remade when a disk moved REBUILD_FRACTION contact skin, module docstring), else
+    a rebuild (``lax.cond``).  Call it at the positions of the evaluation: the list it returns is valid there.
+
+    jit-, scan- and vmap-safe.  Under ``jax.vmap(..., axis_name=name)`` pass ``axis_name=name``: the members
+    then rebuild together and the cond stays a real branch (see the module docstring).  ``statics`` =
+    (diameter, mass): a rebuild remakes the :class:`PairTable` (give it when ``nbrs`` has one).
+    """
+    def agreed(need):
+        return need if axis_name is None else jax.lax.psum(need.astype(jnp.int32), axis_name) > 0
+
+    if not nbrs.in_contact_mode:
+        return jax.lax.cond(agreed(needs_rebuild(nbrs, pos, active, params)),
+                            lambda: rebuild(nbrs, pos, active, params, statics), lambda: nbrs)
+
+    def refresh():
+        # The whole list only when it needs it; else the contact list alone, from the list's pairs.
+        return jax.lax.cond(agreed(needs_rebuild(nbrs, pos, active, params, CONTACT_BUILD_FRACTION)),
+                            lambda: rebuild(nbrs, pos, active, params, statics),
+                            lambda: rebuild_contacts(nbrs, pos, active, params, statics))
+
+    return jax.lax.cond(agreed(needs_contact_rebuild(nbrs, pos, active, params)), refresh, lambda: nbrs)
+
+
+def needs_contact_rebuild(nbrs: NeighborList, pos, active, params: Params):
+    """True when an active disk has moved more than REBUILD_FRACTION contact skin since the contact list's build, or
+    the mask changed (the list must have a contact list)."""
+    moved2 = _squared_chord(nbrs.table.reference, pos, params)
+    limit2 = _chord_threshold(params, REBUILD_FRACTION * nbrs.contact_skin, pos.dtype, widen=False)
+    return jnp.any(active & (moved2 > limit2)) | jnp.any(active != nbrs.active)
+
+
+def check_step(nbrs: NeighborList, before, after, active, params: Params) -> NeighborList:
+    """Flag ``overflow`` if an active disk is further than REBUILD_FRACTION skin (just inside skin / 2) from its
+    reference position at ``after`` (with a contact list: REBUILD_FRACTION contact skin from the contact list's
+    build, module docstring), and keep the largest displacement from ``before`` to ``after`` in ``max_step``.
+
+    The invariant the list needs for a force evaluation at ``after``.  :func:`update` keeps it at the positions it
+    is given, so the run loop (which updates at every force evaluation) does not call this; it is the independent
+    check for a caller that evaluates forces where it did not update the list.
+    """
+    reference, skin = nbrs.reference, nbrs.skin
+    if nbrs.in_contact_mode:
+        # The contact list's invariant (module docstring); the list's own follows from it.
+        reference, skin = nbrs.table.reference, nbrs.contact_skin
+    moved2 = jnp.where(active, _squared_chord(reference, after, params), 0.0)
+    limit2 = _chord_threshold(params, REBUILD_FRACTION * skin, after.dtype, widen=False)
+    step2 = jnp.where(active, _squared_chord(before, after, params), 0.0)
+    step = params.surface.chord_scale * jnp.sqrt(jnp.max(step2, initial=0.0))
+    return dataclasses.replace(nbrs, overflow=nbrs.overflow | jnp.any(moved2 > limit2),
+                               max_step=jnp.maximum(nbrs.max_step, step.astype(nbrs.max_step.dtype)))
+
+
+def _ensemble_params(params: Params, members: int) -> Params:
+    """params with every leaf broadcast to (members,), for vmapping over members."""
+
+    changes = {k: jnp.broadcast_to(jnp.asarray(getattr(params, k)), (members,)) for k in LEAF_NAMES}
+    return dataclasses.replace(params, **changes)
+
+
+def _maybe_vmap(fn, batched):
+    return jax.vmap(fn) if batched else fn
+
+
+# Module-level jitted pieces of allocate (static: grid, capacities, batching), so that allocating again for the
+# same shapes (a resumed run, a redone chunk, an ensemble) compiles nothing.
+@functools.partial(jax.jit, static_argnames=("grid", "batched"))
+def _max_occupancy(pos, active, params, grid, batched):
+    return _maybe_vmap(lambda p, a, q: _cells(p, a, q, grid)[-1][:-1].max(initial=0), batched)(pos, active, params)
+
+
+@functools.partial(jax.jit, static_argnames=("grid", "cell_capacity", "batched"))
+def _max_count(pos, active, params, cutoff, grid, cell_capacity, batched):
+    """(largest row count, number of unordered pairs) at pos."""
+    def one(p, a, q):
+        per_row = jnp.sum(_close_candidates(p, a, q, grid, cell_capacity, cutoff.astype(p.dtype))[1], 1)
+        return jnp.max(per_row, initial=0), jnp.sum(per_row) // 2
+
+    return _maybe_vmap(one, batched)(pos, active, params)
+
+
+@functools.partial(jax.jit, static_argnames=("grid", "cell_capacity", "max_neighbors", "max_pairs", "batched"))
+def _fresh(pos, active, params, cutoff, skin, grid, cell_capacity, max_neighbors, max_pairs, batched):
+    def one(p, a, q):
+        n = p.shape[0]
+        zero = jnp.zeros((), jnp.int32)
+        nbrs = NeighborList(
+            idx=jnp.full((n, max_neighbors), n, jnp.int32), pair_i=jnp.full((max_pairs,), n, jnp.int32),
+            pair_j=jnp.full((max_pairs,), n, jnp.int32), reference=p, active=a, cutoff=cutoff.astype(p.dtype),
+            skin=skin.astype(p.dtype), overflow=jnp.asarray(False), n_builds=zero, max_occupancy=zero,
+            max_count=zero, max_pair_count=zero, max_step=jnp.zeros((), p.dtype), max_contact_count=zero,
+            n_contact_builds=zero, max_wall_count=zero, table=None, cell_capacity=cell_capacity, grid=grid)
+        return rebuild(nbrs, p, a, q)
+
+    return _maybe_vmap(one, batched)(pos, active, params)
+
+
+@functools.partial(jax.jit, static_argnames=("batched",))
+def _wall_count(nbrs, pos, active, diameter, params, batched):
+    """The number of wall-list disks at pos (for the contact skin of ``nbrs``)."""
+    def one(nb, p, a, d, q):
+        return jnp.sum(near_walls(p, a, d, q, nb.contact_skin), dtype=jnp.int32)
+
+    return _maybe_vmap(one, batched)(nbrs, pos, active, diameter, params)
+
+
+@functools.partial(jax.jit, static_argnames=("batched",))
+def _contact_count(nbrs, pos, active, diameter, params, batched):
+    """The number of contact-list pairs at pos (the pairs of the list ``nbrs`` built there)."""
+    def one(nb, p, a, d, q):
+        return jnp.sum(_near_pairs(nb.pair_i, nb.pair_j, p, a, d, q, nb.contact_skin), dtype=jnp.int32)
+
+    return _maybe_vmap(one, batched)(nbrs, pos, active, diameter, params)
+
+
+def allocate(pos, active, diameter, params: Params, skin: float = 0.3, capacity_multiplier: float = 1.25,
+             cell_capacity: int | None = None, max_neighbors: int | None = None, max_pairs: int | None = None,
+             max_contacts: int | None = None, min_cell_capacity: int = 1, min_neighbors: int = 1, min_pairs: int = 1,
+             min_contacts: int = 1, max_walls: int | None = None, min_walls: int = 1) -> NeighborList:
+    """A neighbor list for ``pos`` (host side, not jittable: it picks the static capacities).
+
+    pos (N, 3), active (N,), diameter (N,) for one system, or with a leading member axis (M, N, ...) for an
+    ensemble (then params leaves may be scalars or (M,) arrays; capacities and grid are shared, the result
+    has a leading member axis on every leaf, ready for ``jax.vmap(update)``).
+    cutoff = max active diameter + ``skin`` [d].  Capacities are the largest ones found at ``pos`` times
+    ``capacity_multiplier`` (rounded up, at least one more than found, at least ``min_*``), unless given
+    explicitly (``cell_capacity``, ``max_neighbors``, ``max_pairs``: e.g. tiny ones to test the overflow
+    flag, or those of a checkpoint).  The half list's P is the pair count found times the multiplier (plus N / 16
+    at least, so that a resumed run with the stored cell and row capacities rarely redoes its first chunk);
+    its size does not change the results (pairs are in row order, padding adds nothing).  The contact list's
+    capacity: the pairs closer than d_ij + CONTACT_FRACTION skin found, times CONTACT_MULTIPLIER (1.1), plus
+    CONTACT_MARGIN N (N / 32): a small margin, as every slot costs the law's price (``max_contacts=0``: no contact
+    list, the run loop's pair loop runs over the half list).  The wall list that
+    comes with the contact list: the disks found within d_i / 2 + contact skin of a parallel times the multiplier,
+    plus N / 32 (disks settle onto the bottom wall), at most N rounded up (``max_walls=0``: none, the wall law
+    runs over every disk; always none without a contact list).
+    """
+    pos = jnp.asarray(pos)
+    batched = pos.ndim == 3
+    active = jnp.asarray(active, bool)
+    diameter = np.asarray(diameter)
+    d_max = float(np.max(np.where(np.asarray(active), diameter, 0.0), initial=0.0))
+    d_max = d_max if d_max > 0 else float(np.max(diameter, initial=1.0))
+    # an ablation whose overlap is not the geodesic one sees pairs up to reach_margin closer (sphere_md.ablations)
+    cutoff = d_max + float(skin) + float(np.max(np.asarray(reach_margin(params, d_max))))
+    grid = grid_for(params, cutoff)
+    stencil_size = len(_stencil(grid, params.surface.cell_periodic))
+    if batched:
+        params = _ensemble_params(params, pos.shape[0])
+    cutoff_arr, skin_arr = jnp.asarray(cutoff, pos.dtype), jnp.asarray(skin, pos.dtype)
+
+    def grow(found):
+        return max(int(math.ceil(found * capacity_multiplier)), found + 1)
+
+    if cell_capacity is None:
+        occupancy = _max_occupancy(pos, active, params, grid, batched)
+        cell_capacity = max(grow(int(np.max(occupancy))), min_cell_capacity)
+    if max_neighbors is None or max_pairs is None:
+        counts, pairs = _max_count(pos, active, params, cutoff_arr, grid, int(cell_capacity), batched)
+        if max_neighbors is None:
+            max_neighbors = min(max(grow(int(np.max(counts))), min_neighbors), stencil_size * cell_capacity)
+        if max_pairs is None:
+            n = pos.shape[-2]
+            max_pairs = _aligned(min(max(grow(int(np.max(pairs))) + n // 16, min_pairs),
+                                     (n * int(max_neighbors)) // 2 + 1))
+    nbrs = _fresh(pos, active, params, cutoff_arr, skin_arr, grid, int(cell_capacity), int(max_neighbors),
+                  int(max_pairs), batched)
+    if max_contacts is None:
+        found = int(np.max(np.asarray(_contact_count(nbrs, pos, jnp.asarray(active), jnp.asarray(diameter, pos.dtype),
+                                                     params, batched)), initial=0))
+        margin = int(CONTACT_MARGIN * pos.shape[-2])
+        max_contacts = min(_aligned(max(int(math.ceil(found * CONTACT_MULTIPLIER)) + margin, found + 1, min_contacts)),
+                           int(max_pairs))
+    if max_contacts == 0:
+        max_walls = 0
+    elif max_walls is None:
+        found = int(np.max(np.asarray(_wall_count(nbrs, pos, jnp.asarray(active), jnp.asarray(diameter, pos.dtype),
+                                                  params, batched)), initial=0))
+        n = pos.shape[-2]
+        max_walls = min(_aligned(max(grow(found) + n // 32, min_walls)), _aligned(n))
+    return dataclasses.replace(nbrs, contact_capacity=int(max_contacts), wall_capacity=int(max_walls))
+
+
+def reallocate(nbrs: NeighborList, pos, active, diameter, params: Params, capacity_multiplier: float = 1.25,
+               skin: float | None = None) -> NeighborList:
+    """A larger list after an overflow: capacities from ``pos`` and at least what ``nbrs`` saw, grown.
+
+    Use it to redo a chunk whose list overflowed: the new capacities cover the largest occupancy, neighbour,
+    pair and contact counts ``nbrs`` met during the chunk (times ``capacity_multiplier``; the contact count, which
+    grows fastest as a system settles, times its square), and at least the capacities ``nbrs`` had, so the redo
+    cannot overflow the same way.  The skin is
+    kept unless ``skin`` is given.  A list without a contact list (``contact_capacity`` 0) gets none again.
+    """
+    def grow(found):
+        found = int(np.max(np.asarray(found)))
+        return max(int(math.ceil(found * capacity_multiplier)), found + 1)
+
+    if skin is None:
+        skin = float(np.max(np.asarray(nbrs.skin)))
+    # never smaller than the list was (a list sized from packing bounds keeps them where it did not overflow)
+    return allocate(pos, active, diameter, params, skin=skin, capacity_multiplier=capacity_multiplier,
+                    max_contacts=None if nbrs.contact_capacity > 0 else 0,
+                    min_cell_capacity=max(grow(nbrs.max_occupancy), nbrs.cell_capacity),
+                    min_neighbors=max(grow(nbrs.max_count), nbrs.max_neighbors),
+                    min_pairs=max(grow(nbrs.max_pair_count), nbrs.max_pairs),
+                    min_contacts=max(grow(grow(nbrs.max_contact_count)), nbrs.contact_capacity),
+                    max_walls=None if nbrs.wall_capacity > 0 else 0,
+                    min_walls=max(grow(grow(nbrs.max_wall_count)), nbrs.wall_capacity))
+
+
+def capacity_of(nbrs: NeighborList | None):
+    """(cell_capacity, max_neighbors, skin) of a list, (0, 0, 0.0) for None: what a checkpoint keeps."""
+    if nbrs is None:
+        return 0, 0, 0.0
+    return nbrs.cell_capacity, nbrs.max_neighbors, float(np.max(np.asarray(nbrs.skin)))
