@@ -6,7 +6,8 @@ member's own radius and n, seed ``seed + replica``), pads every state to the lar
 the members along a leading *member* axis, and runs :func:`sphere_md.simulation.scan_records` under
 ``jax.vmap`` over a batched SimCarry and batched Params leaves.  Radius, latitude and every other Params leaf
 are traced values, so one compilation serves the whole grid (the model *choices*, Params' static fields, are
-shared by all members).  ``TRACE_COUNTS["advance_members"]`` counts how often the batched program was traced.
+shared by all members).  ``advance_members._cache_size()`` (JAX's own count of the programs it holds) says how
+often it was compiled.
 
 The run goes in chunks, as :func:`sphere_md.simulation.simulate` does: after each chunk ``callback`` gets the
 partial Dataset (status "running") with an exact checkpoint (:mod:`sphere_md.checkpoint`), and a run can be
@@ -25,7 +26,6 @@ only when every member has faulted.
 
 from __future__ import annotations
 
-import collections
 import dataclasses
 import functools
 import math
@@ -89,7 +89,6 @@ from sphere_md.validation import (
 MEMBER_DIMS = ("radius", "n", "replica")
 MEMBER_AXIS = "members"
 VMAP_AXIS = "member"  # the vmapped member axis inside the program (the members agree on neighbor-list rebuilds)
-TRACE_COUNTS: collections.Counter = collections.Counter()
 _STATE_FIELDS = ("theta", "phi", "v_theta", "v_phi", "active", "diameter", "mass")
 
 
@@ -98,8 +97,6 @@ def _members_scan(carry, params, dt, t_start, stop_step=None, *, integrator, n_r
                   guards):
     """scan_records vmapped over the leading member axis of ``carry`` and of every Params leaf (``stop_step``:
     the run's last step, shared by the members)."""
-    TRACE_COUNTS["advance_members"] += 1
-
     def one(c, p):
         return scan_records(c, p, dt, t_start, integrator=integrator, n_records=n_records,
                             record_every=record_every, trajectory=trajectory, guards=guards, axis_name=VMAP_AXIS,
@@ -116,7 +113,6 @@ advance_members.__doc__ = ("Jitted, member-vmapped :func:`sphere_md.simulation.s
 
 @functools.partial(jax.jit, static_argnames=("integrator", "trajectory"))
 def _observe_members(carry, params, t, integrator, trajectory):
-    TRACE_COUNTS["observe_members"] += 1
     return jax.vmap(lambda c, p: observe(c, p, t, integrator, trajectory))(carry, params)
 
 

@@ -314,10 +314,10 @@ def scan_records(carry: SimCarry, params: Params, dt, t_start, *, integrator: st
                        c.fault, c.fault_step, c.fault_disk, c.neighbor_capacity, c.neighbor_skin, nbrs)
         beyond = None if stop_step is None else c.step >= stop_step
         if guards:
-            # Leaves the step passed through unchanged (diameters, masses, the active mask) cannot have turned
-            # non-finite in it: only the ones it made are checked (the same tracer object is the same value).
-            unchanged = {id(x) for x in jax.tree_util.tree_leaves(c.integrator)}
-            leaves = [x for x in _per_disk_leaves(icarry, info.interactions.force.shape[0]) if id(x) not in unchanged]
+            # The disks' constants (diameters, masses, the active mask) pass through a step unchanged and cannot
+            # turn non-finite in it: only the state the step made is checked.
+            made = dataclasses.replace(icarry, active=None, diameter=None, mass=None)
+            leaves = _per_disk_leaves(made, info.interactions.force.shape[0])
             after = integ.to_state(icarry, params)
             code, disk = _guard(info, leaves, positions_of(integ, icarry, params), after.active, after.diameter,
                                 params, t + dt, nbrs, after.v_theta * after.v_theta + after.v_phi * after.v_phi, dt)

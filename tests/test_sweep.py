@@ -33,10 +33,10 @@ REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 def grid(tmp_path_factory):
     """The 3 x 3 x 4 sweep, its partial (checkpoint) Dataset after the first chunk, and the trace count."""
     partials = []
-    before = ensembles.TRACE_COUNTS["advance_members"]
+    before = ensembles.advance_members._cache_size()      # JAX's count of the programs it compiled
     ds = sm.sweep(sm.Params(), RADII, NS, REPLICAS, seed=SEED, steps=STEPS, dt=1e-3, record_every=RECORD,
                   chunk_steps=CHUNK, callback=partials.append)
-    traces = ensembles.TRACE_COUNTS["advance_members"] - before
+    traces = ensembles.advance_members._cache_size() - before
     folder = tmp_path_factory.mktemp("sweep")
     partial_path = str(folder / "partial.nc")
     write_netcdf(partials[0], partial_path, encoding=compressed_encoding(partials[0]))
@@ -93,10 +93,10 @@ def test_one_compilation_for_the_grid(grid):
     assert grid["ds"].sizes == {"radius": 3, "n": 3, "replica": 4, "time": STEPS // RECORD + 1, "particle": 30}
     assert grid["traces"] == 1
     # other radii and parameter values, same shapes: the compiled program is reused, nothing is retraced
-    before = dict(ensembles.TRACE_COUNTS)
+    before = (ensembles.advance_members._cache_size(), ensembles._observe_members._cache_size())
     other = sm.sweep(sm.Params(k_n=1500.0, gamma_s=10.0), (7.0, 9.0, 11.0), NS, REPLICAS, seed=1, steps=CHUNK,
                      record_every=RECORD, chunk_steps=CHUNK)
-    assert dict(ensembles.TRACE_COUNTS) == before
+    assert (ensembles.advance_members._cache_size(), ensembles._observe_members._cache_size()) == before
     assert np.all(np.isfinite(other.kinetic_energy.values))
 
 
@@ -149,9 +149,9 @@ def test_guard_faults_are_per_member(grid):
     params, states = ensembles.initial_states(sm.Params(), RADII, NS, REPLICAS, seed=SEED, dtype=jnp.float64)
     bad = [5, 17]
     params = params.replace(gravity=np.where(np.isin(np.arange(36), bad), 1e4, 1.0))
-    before = ensembles.TRACE_COUNTS["advance_members"]
+    before = ensembles.advance_members._cache_size()
     result = ensembles.simulate_members(params, states, steps=CHUNK, dt=1e-3, record_every=RECORD, chunk_steps=CHUNK)
-    assert ensembles.TRACE_COUNTS["advance_members"] == before
+    assert ensembles.advance_members._cache_size() == before
     assert sorted(np.flatnonzero(result.fault[:, 0])) == bad
     ds = ensembles.members_dataset(result, params=params, radii=RADII, ns=NS, replicas=REPLICAS, steps=CHUNK,
                                    attrs={"seed": SEED})
