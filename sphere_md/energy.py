@@ -38,7 +38,7 @@ def contact_energy_fn(params: Params, diameter=1.0):
     metric = space.metric(displacement_fn)
     k_n = jnp.asarray(params.k_n)
     # alpha as an array: soft_sphere reads alpha.dtype (a Python float has none).
-    alpha = jnp.asarray(2.5 if params.contact_law == "hertz" else 2.0, k_n.dtype)
+    alpha = jnp.asarray(2.5 if params.contact_law == "hertz" else 2.0, k_n.dtype)   # U ~ delta^alpha
     epsilon = k_n * diameter**alpha
     return smap.pair(energy.soft_sphere, metric, sigma=diameter, epsilon=epsilon, alpha=alpha)
 

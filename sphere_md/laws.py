@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 
-from sphere_md.params import Params
+from sphere_md.params import Params, contact_law
 from sphere_md.rotation import tangential_force
 
 
@@ -111,15 +111,7 @@ def contact_pair_forces(pos_i, pos_j, vel_i, vel_j, diam_i, diam_j, mass_i, mass
 
 def normal_and_shear(overlap, touching, s_dot, v_s, m_e, params: Params):
     """(elastic part K_n delta, elastic energy, F_n, F_s) of touching pairs (0 elsewhere); module docstring."""
-    delta = jnp.where(touching, overlap, 0.0)
-    if params.contact_law == "hertz":
-        # sqrt of a masked argument: sqrt'(0) = inf would make the forward-mode tangent 0 * inf = NaN.
-        sqrt_delta = jnp.where(touching, jnp.sqrt(jnp.where(touching, overlap, 1.0)), 0.0)
-        elastic = params.k_n * delta * sqrt_delta
-        energy = 0.4 * params.k_n * delta * delta * sqrt_delta
-    else:
-        elastic = params.k_n * delta
-        energy = 0.5 * params.k_n * delta * delta
+    elastic, energy = contact_law(params).elastic(params.k_n, overlap, touching)
     normal = elastic - m_e * params.gamma_n * s_dot
     if params.clamp_normal:
         normal = jnp.maximum(normal, 0.0)

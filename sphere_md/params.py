@@ -15,9 +15,11 @@ import math
 import jax.numpy as jnp
 
 from sphere_md._pytree import dataclass, static_field
+from sphere_md.contact_laws import CONTACT_LAWS as CONTACT_LAW_OBJECTS
+from sphere_md.contact_laws import LinearLaw, damped_oscillator_time, reference_impact_speed
 from sphere_md.surfaces import SURFACES, Surface
 
-CONTACT_LAWS = ("linear", "hertz")
+CONTACT_LAWS = tuple(CONTACT_LAW_OBJECTS)
 ABLATIONS = ("none", "no-connection", "frame-difference", "radial-to-tangential", "norm-kept-projection",
              "coordinate-normal", "coordinate-normal-transported")
 PAIR_BACKWARDS = ("autodiff", "blocked")
@@ -131,30 +133,38 @@ def band_area(params: Params):
 
 
 def _damped_oscillator_time(omega0_sq, beta):
-    """Contact duration of delta'' + 2 beta delta' + omega0^2 delta = 0: pi / sqrt(omega0^2 - beta^2).
-
-    Overdamped (beta >= omega0): the time-step rule uses min(pi / omega0, 1 / beta) (physics.md section 4).
-    """
-    under = omega0_sq > beta**2
-    omega = jnp.sqrt(jnp.where(under, omega0_sq - beta**2, 1.0))
-    return jnp.where(under, jnp.pi / omega, jnp.minimum(jnp.pi / jnp.sqrt(omega0_sq), 1.0 / jnp.maximum(beta, 1e-30)))
+    """:func:`sphere_md.contact_laws.damped_oscillator_time` (its name in earlier versions)."""
+    return damped_oscillator_time(omega0_sq, beta)
 
 
-def pair_contact_time(params: Params, mass=1.0):
-    """Disk-disk contact time t_c = pi / sqrt(omega0^2 - beta^2) with m_eff = m/2 [sqrt(d/g)].
-
-    omega0^2 = K_n / m_eff and beta = m gamma_n / (2 m_eff) = gamma_n (the dashpot uses m_e = m).
-    With the paper's numbers t_c = 0.054.
-    """
-    m_eff = mass / 2.0
-    return _damped_oscillator_time(params.k_n / m_eff, mass * params.gamma_n / (2 * m_eff))
+def contact_law(params: Params):
+    """The law object of ``params.contact_law`` (:mod:`sphere_md.contact_laws`)."""
+    return CONTACT_LAW_OBJECTS[params.contact_law]
 
 
-def pair_restitution(params: Params, mass=1.0):
-    """Analytic restitution of a head-on disk-disk impact, e = exp(-beta t_c) (unclamped law); 0.26 for the paper."""
-    m_eff = mass / 2.0
-    beta = mass * params.gamma_n / (2 * m_eff)
-    return jnp.exp(-beta * pair_contact_time(params, mass))
+def impact_speed(params: Params, speed=1.0):
+    """The fastest head-on impact the checks assume: two disks falling through the band's height from ``speed``
+    (:func:`sphere_md.contact_laws.reference_impact_speed`; the linear law's times do not depend on it)."""
+    return reference_impact_speed(speed, params.gravity, params.surface.zone_height(params.latitude))
+
+
+def pair_contact_time(params: Params, mass=1.0, speed=None):
+    """Disk-disk contact time of the law at impact speed ``speed`` (default :func:`impact_speed`), m_eff = m/2
+    [sqrt(d/g)].  Linear law: t_c = pi / sqrt(omega0^2 - beta^2) with omega0^2 = K_n / m_eff and beta =
+    m gamma_n / (2 m_eff) = gamma_n (the dashpot uses m_e = m), any speed; the paper's numbers give 0.054."""
+    law = contact_law(params)
+    if law is not LinearLaw and speed is None:
+        speed = impact_speed(params)
+    return law.contact_time(params.k_n, params.gamma_n, mass, speed)
+
+
+def pair_restitution(params: Params, mass=1.0, speed=None):
+    """Restitution of a head-on disk-disk impact: e = exp(-beta t_c) for the linear law (0.26 for the paper);
+    for Hertz at ``speed`` (default :func:`impact_speed`), integrated on the host."""
+    law = contact_law(params)
+    if law is not LinearLaw and speed is None:
+        speed = float(impact_speed(params))
+    return law.restitution(params.k_n, params.gamma_n, mass, speed)
 
 
 def wall_damping(params: Params):
@@ -200,7 +210,7 @@ def _clamped_beta(omega0, log_e, beta0):
 
 def wall_contact_time(params: Params):
     """Head-on wall contact time with m_eff = m [sqrt(d/g)]."""
-    return _damped_oscillator_time(params.k_n, wall_damping(params) / 2.0)
+    return damped_oscillator_time(params.k_n, wall_damping(params) / 2.0)
 
 
 def contact_time(params: Params):
