@@ -32,30 +32,26 @@ direction at i):
 ``coordinate-normal-transported``  the same n, s and r_ij with the correct relative velocity v_i - T_(j->i) v_j
                           (v_j parallel-transported to i): the force error alone, without the frame difference.
 
-This module is a law layer: it builds on :mod:`sphere_md.space` and the correct law of :mod:`sphere_md.forces`
-(which calls it back for the per-end ablations).
+Each ablation is an :class:`Ablation` strategy (:data:`ABLATION_RULES`): its pair rule (the relative velocity,
+the force's direction or the geometry it replaces), whether it leaves a chord load, whether Gear can carry it,
+whether it replaces the drift.  The pair loops, the integrators and the validation ask the strategy
+(:func:`ablation_of`), never the name.
 """
 
 from __future__ import annotations
+
+import dataclasses
 
 import jax.numpy as jnp
 
 from sphere_md.backend import safe_norm
 from sphere_md.surfaces.sphere import angles_of
 
-#: Ablations evaluated from each end of a pair (their two forces are not opposite, or carry a radial load).
-PER_END = ("frame-difference", "radial-to-tangential", "norm-kept-projection", "coordinate-normal",
-           "coordinate-normal-transported")
-#: The chord-force family: a radial load per disk that a velocity rewrite (Verlet) or a thrust (Gear) turns into KE.
-CHORD = ("radial-to-tangential", "norm-kept-projection")
-#: Ablations no continuous-time integrator can carry (Gear refuses them).
-VERLET_ONLY = ("norm-kept-projection",)
-
 
 def is_per_end(params) -> bool:
     """Whether the pair law of ``params`` is an ablation evaluated from each end (never on the strip: every
     ablation needs curvature, and on the strip each reduces to the correct model)."""
-    return params.ablation in PER_END and params.surface.curved
+    return ablation_of(params).per_end
 
 
 def reach_margin(params, diameter):
@@ -66,9 +62,106 @@ def reach_margin(params, diameter):
     r^2 - s^2 ~ -R^2 d phi^2 sin(theta) cos(theta) d theta, so |r - s| <~ s^2 |cot theta| / (2 R) with |cot theta|
     <= tan(L) in the band: the margin is twice that at s = ``diameter``, d^2 tan(L) / R.
     """
-    if params.ablation not in ("coordinate-normal", "coordinate-normal-transported") or not params.surface.curved:
+    factor = ablation_of(params).reach_margin
+    if not factor:
         return 0.0
-    return diameter * diameter * jnp.tan(params.latitude) / params.radius
+    return factor * diameter * diameter * jnp.tan(params.latitude) / params.radius
+
+
+def _frame_difference(geometry, pos_i, pos_j, vel_i, vel_j, frames_i, frames_j, pair_mask, d_ij, m_e, params, law):
+    """The relative velocity v_i - (v_j's (v_theta, v_phi) read in i's frame); the correct normals and overlap."""
+    s, t_ij, t_ji, b, overlap, touching = geometry
+    (e_theta_i, e_phi_i), (e_theta_j, e_phi_j) = frames_i, frames_j
+    v_j_in_i = (jnp.sum(vel_j * e_theta_j, -1)[..., None] * e_theta_i
+                + jnp.sum(vel_j * e_phi_j, -1)[..., None] * e_phi_i)
+    relative = vel_i - v_j_in_i
+    el, _, fn, fs = law(overlap, touching, -jnp.sum(relative * t_ij, -1), jnp.sum(relative * b, -1), m_e, params)
+    force = -fn[..., None] * t_ij + fs[..., None] * b
+    return force, -(fn - el)[..., None] * t_ij + fs[..., None] * b, None
+
+
+def _chord_direction(geometry, pos_i, pos_j, vel_i, vel_j, frames_i, frames_j, pair_mask, d_ij, m_e, params, law,
+                     correct=None):
+    """The correct F_n along the chord: its tangent part -F_n cos(a) t_ij, its radial part F_n sin(a) the load."""
+    s, t_ij, t_ji, b, overlap, touching = geometry
+    normal, shear, correct_dissipative = correct
+    half_angle = s / (2.0 * params.radius)
+    force = -(normal * jnp.cos(half_angle))[..., None] * t_ij + shear[..., None] * b
+    return force, correct_dissipative, normal * jnp.sin(half_angle)
+
+
+def _coordinate_normal(transported: bool):
+    def rule(geometry, pos_i, pos_j, vel_i, vel_j, frames_i, frames_j, pair_mask, d_ij, m_e, params, law):
+        """The paper's literal n, s and r_ij in (theta, phi) at disk i; the relative velocity the difference of the
+        components (``transported``: the correct v_i - T_(j->i) v_j)."""
+        s, t_ij, t_ji, b, overlap, touching = geometry
+        (e_theta_i, e_phi_i), (e_theta_j, e_phi_j) = frames_i, frames_j
+        theta_i, phi_i = angles_of(pos_i)
+        theta_j, phi_j = angles_of(pos_j)
+        d_theta = theta_j - theta_i
+        d_phi = jnp.mod(phi_j - phi_i + jnp.pi, 2.0 * jnp.pi) - jnp.pi
+        sin_i = jnp.sin(theta_i)
+        along = d_theta[..., None] * e_theta_i + (sin_i * d_phi)[..., None] * e_phi_i
+        length = safe_norm(along)
+        inverse = jnp.where(length > 0, 1.0 / jnp.where(length > 0, length, 1.0), 0.0)[..., None]
+        n_coord = along * inverse
+        s_coord = (d_theta[..., None] * e_phi_i - (sin_i * d_phi)[..., None] * e_theta_i) * inverse
+        overlap_coord = d_ij - params.radius * length
+        touching_coord = pair_mask & (overlap_coord > 0)
+        if not transported:
+            relative = ((jnp.sum(vel_i * e_theta_i, -1) - jnp.sum(vel_j * e_theta_j, -1))[..., None] * e_theta_i
+                        + (jnp.sum(vel_i * e_phi_i, -1) - jnp.sum(vel_j * e_phi_j, -1))[..., None] * e_phi_i)
+        else:   # v_j transported along the geodesic to i: its t and b components kept, t_ji -> -t_ij
+            relative = vel_i + jnp.sum(vel_j * t_ji, -1)[..., None] * t_ij - jnp.sum(vel_j * b, -1)[..., None] * b
+        el, _, fn, fs = law(overlap_coord, touching_coord, -jnp.sum(relative * n_coord, -1),
+                            jnp.sum(relative * s_coord, -1), m_e, params)
+        force = -fn[..., None] * n_coord + fs[..., None] * s_coord
+        return force, -(fn - el)[..., None] * n_coord + fs[..., None] * s_coord, None
+
+    return rule
+
+
+@dataclasses.dataclass(frozen=True)
+class Ablation:
+    """One mistake as a strategy: which parts of the model it replaces (module docstring for the equations).
+
+    pair_rule         the pair law seen from each end (None: the correct law, evaluated once per pair)
+    chord             the rule leaves a radial load per disk that the integrators turn into speed
+    verlet_only       the rewrite has no continuous-time form: Gear refuses it
+    coordinate_drift  Verlet's drift keeps the coordinate velocities and Gear drops the Christoffel terms
+    reach_margin      the rule's own overlap test can see pairs this much closer than the geodesic one
+                      (in units of d^2 tan(L) / R; the neighbor list widens its reach by it)
+    """
+
+    name: str
+    pair_rule: object = None
+    chord: bool = False
+    verlet_only: bool = False
+    coordinate_drift: bool = False
+    reach_margin: float = 0.0
+
+    @property
+    def per_end(self) -> bool:
+        return self.pair_rule is not None
+
+
+#: the ablations by their ``--ablation`` name
+ABLATION_RULES = {a.name: a for a in (
+    Ablation("none"),
+    Ablation("no-connection", coordinate_drift=True),
+    Ablation("frame-difference", pair_rule=_frame_difference),
+    Ablation("radial-to-tangential", pair_rule=_chord_direction, chord=True),
+    Ablation("norm-kept-projection", pair_rule=_chord_direction, chord=True, verlet_only=True),
+    Ablation("coordinate-normal", pair_rule=_coordinate_normal(False), reach_margin=1.0),
+    Ablation("coordinate-normal-transported", pair_rule=_coordinate_normal(True), reach_margin=1.0),
+)}
+NONE = ABLATION_RULES["none"]
+
+
+def ablation_of(params) -> Ablation:
+    """The strategy of ``params.ablation``: the correct model's ("none") on a flat surface, where every ablation,
+    a mistake of curved geometry, reduces to the correct model."""
+    return ABLATION_RULES[params.ablation] if params.surface.curved else NONE
 
 
 def ablated_pair_end(pos_i, pos_j, vel_i, vel_j, d_ij, m_e, pair_mask, params, frames_i, frames_j, normal_and_shear):
@@ -93,48 +186,14 @@ def ablated_pair_end(pos_i, pos_j, vel_i, vel_j, d_ij, m_e, pair_mask, params, f
     correct_force = -normal[..., None] * t_ij + shear[..., None] * b
     correct_dissipative = -(normal - elastic)[..., None] * t_ij + shear[..., None] * b
     correct_power = jnp.sum(correct_dissipative * vel_i, -1)
-    radial = jnp.zeros_like(s)
-    ablation = params.ablation
-
-    if ablation == "frame-difference":
-        (e_theta_i, e_phi_i), (e_theta_j, e_phi_j) = frames_i, frames_j
-        v_j_in_i = (jnp.sum(vel_j * e_theta_j, -1)[..., None] * e_theta_i
-                    + jnp.sum(vel_j * e_phi_j, -1)[..., None] * e_phi_i)
-        relative = vel_i - v_j_in_i
-        el, _, fn, fs = normal_and_shear(overlap, touching, -jnp.sum(relative * t_ij, -1), jnp.sum(relative * b, -1),
-                                         m_e, params)
-        force = -fn[..., None] * t_ij + fs[..., None] * b
-        law_dissipative = -(fn - el)[..., None] * t_ij + fs[..., None] * b
-    elif ablation in CHORD:
-        half_angle = s / (2.0 * params.radius)
-        force = -(normal * jnp.cos(half_angle))[..., None] * t_ij + shear[..., None] * b
-        radial = normal * jnp.sin(half_angle)
-        law_dissipative = correct_dissipative
-    elif ablation in ("coordinate-normal", "coordinate-normal-transported"):
-        (e_theta_i, e_phi_i), (e_theta_j, e_phi_j) = frames_i, frames_j
-        theta_i, phi_i = angles_of(pos_i)
-        theta_j, phi_j = angles_of(pos_j)
-        d_theta = theta_j - theta_i
-        d_phi = jnp.mod(phi_j - phi_i + jnp.pi, 2.0 * jnp.pi) - jnp.pi
-        sin_i = jnp.sin(theta_i)
-        along = d_theta[..., None] * e_theta_i + (sin_i * d_phi)[..., None] * e_phi_i
-        length = safe_norm(along)
-        inverse = jnp.where(length > 0, 1.0 / jnp.where(length > 0, length, 1.0), 0.0)[..., None]
-        n_coord = along * inverse
-        s_coord = (d_theta[..., None] * e_phi_i - (sin_i * d_phi)[..., None] * e_theta_i) * inverse
-        overlap_coord = d_ij - params.radius * length
-        touching_coord = pair_mask & (overlap_coord > 0)
-        if ablation == "coordinate-normal":
-            relative = ((jnp.sum(vel_i * e_theta_i, -1) - jnp.sum(vel_j * e_theta_j, -1))[..., None] * e_theta_i
-                        + (jnp.sum(vel_i * e_phi_i, -1) - jnp.sum(vel_j * e_phi_j, -1))[..., None] * e_phi_i)
-        else:   # v_j transported along the geodesic to i: its t and b components kept, t_ji -> -t_ij
-            relative = vel_i + jnp.sum(vel_j * t_ji, -1)[..., None] * t_ij - jnp.sum(vel_j * b, -1)[..., None] * b
-        el, _, fn, fs = normal_and_shear(overlap_coord, touching_coord, -jnp.sum(relative * n_coord, -1),
-                                         jnp.sum(relative * s_coord, -1), m_e, params)
-        force = -fn[..., None] * n_coord + fs[..., None] * s_coord
-        law_dissipative = -(fn - el)[..., None] * n_coord + fs[..., None] * s_coord
-    else:
-        raise ValueError(f"ablated_pair_end has no per-end law for ablation {ablation!r}")
+    rule = ABLATION_RULES[params.ablation].pair_rule
+    if rule is None:
+        raise ValueError(f"ablated_pair_end has no per-end law for ablation {params.ablation!r}")
+    geometry = (s, t_ij, t_ji, b, overlap, touching)
+    extra = {"correct": (normal, shear, correct_dissipative)} if rule is _chord_direction else {}
+    force, law_dissipative, radial = rule(geometry, pos_i, pos_j, vel_i, vel_j, frames_i, frames_j, pair_mask, d_ij,
+                                          m_e, params, normal_and_shear, **extra)
+    radial = jnp.zeros_like(s) if radial is None else radial
     ablation_power = jnp.sum((force - correct_force) * vel_i, -1)
     return (force, correct_power, energy, touching, jnp.where(touching, overlap / d_ij, 0.0), ablation_power, radial,
             jnp.sum(law_dissipative * vel_i, -1))
@@ -160,3 +219,9 @@ def chord_kick(vel, radial_load, mass, active, half_dt, ablation: str):
     scale = jnp.where(moving, new_speed / jnp.where(moving, speed, 1.0), 1.0)
     gained = 0.5 * mass * (new_speed * new_speed - speed * speed)
     return vel * scale[..., None], jnp.sum(jnp.where(moving, gained, 0.0))
+
+
+# the names of earlier versions, derived from the strategies
+PER_END = tuple(name for name, a in ABLATION_RULES.items() if a.per_end)
+CHORD = tuple(name for name, a in ABLATION_RULES.items() if a.chord)
+VERLET_ONLY = tuple(name for name, a in ABLATION_RULES.items() if a.verlet_only)

@@ -16,7 +16,7 @@ import warnings
 
 import numpy as np
 
-from sphere_md.ablations import VERLET_ONLY
+from sphere_md.ablations import ABLATION_RULES
 from sphere_md.initial import FORCED_AREA_FRACTION, MAX_AREA_FRACTION, area_fraction
 from sphere_md.inputs import InputError, _number, check_int, check_range  # noqa: F401  (re-exported)
 from sphere_md.params import (
@@ -82,7 +82,7 @@ def check_ablation_integrator(ablation: str, integrator: str) -> None:
     """Refuse an ablation that ``integrator`` cannot carry (norm-kept-projection: Verlet only, its extra power
     ~ dt has no continuous-time form for Gear)."""
 
-    if ablation in VERLET_ONLY and not integrator.startswith("verlet"):
+    if ablation in ABLATION_RULES and ABLATION_RULES[ablation].verlet_only and not integrator.startswith("verlet"):
         raise InputError(f"the {ablation} ablation is a velocity rewrite of Verlet's kicks with no continuous-time "
                          f"form: use --integrator verlet, not {integrator!r}")
 

@@ -212,3 +212,17 @@ def test_cli_runs_every_ablation_and_info_prints_its_energy(tmp_path):
     code, err = invoke(["run", "--out", str(refused), "--ablation", "norm-kept-projection", "--integrator", "gear",
                         "--steps", "100", "--no-progress"])
     assert code == 2 and len(err.strip().splitlines()) == 1 and "verlet" in err and not refused.exists()
+
+
+def test_every_ablation_is_a_strategy():
+    """The strategies (sphere_md.ablations.ABLATION_RULES) are the options Params accepts, and the parts each
+    replaces are those the module docstring names."""
+    from sphere_md.ablations import ABLATION_RULES, ablation_of
+
+    assert tuple(ABLATION_RULES) == ABLATIONS
+    assert [n for n, a in ABLATION_RULES.items() if a.per_end] == [
+        "frame-difference", "radial-to-tangential", "norm-kept-projection", "coordinate-normal",
+        "coordinate-normal-transported"]
+    assert [n for n, a in ABLATION_RULES.items() if a.chord] == ["radial-to-tangential", "norm-kept-projection"]
+    assert [n for n, a in ABLATION_RULES.items() if a.coordinate_drift] == ["no-connection"]
+    assert ablation_of(Params(ablation="frame-difference", flat=True)).name == "none"   # no curvature, no mistake

@@ -66,7 +66,7 @@ import jax
 import jax.numpy as jnp
 
 from sphere_md._pytree import dataclass
-from sphere_md.ablations import VERLET_ONLY
+from sphere_md.ablations import ablation_of
 from sphere_md.backend import safe_norm
 from sphere_md.forces import interactions
 from sphere_md.integrators.base import Integrator, StepInfo, register, resolve_neighbors
@@ -120,23 +120,24 @@ def coordinate_acceleration(q, q_dot, active, diameter, mass, params: Params, t,
     With an ablation, the returned interactions' ``force`` and ``ablation_power`` include the integrator's part
     (the radial-to-tangential thrust, the no-connection power; module docstring).
     """
-    if params.ablation in VERLET_ONLY and params.surface.curved:
+    ablation = ablation_of(params)
+    if ablation.verlet_only:
         raise ValueError(f"the {params.ablation} ablation is a velocity rewrite of Verlet's kicks with no "
                          "continuous-time form: Gear cannot carry it (use the verlet integrator)")
     pos, vel, frame = chart_to_embedded(q, q_dot, params)
     inter = interactions(pos, vel, active, diameter, mass, params, t, **_neighbor_kwargs(neighbors))
     surface = params.surface
-    if surface.curved and params.ablation == "radial-to-tangential":
+    if ablation.chord:   # the radial-to-tangential kick's continuous form: a thrust along v
         speed = safe_norm(vel)
         thrust = jnp.abs(inter.radial_load) * jnp.where(speed > 0, 1.0, 0.0)
         direction = vel * jnp.where(speed > 0, 1.0 / jnp.where(speed > 0, speed, 1.0), 0.0)[..., None]
         inter = inter._replace(force=inter.force + thrust[..., None] * direction,
                                ablation_power=inter.ablation_power + jnp.sum(jnp.where(active, thrust * speed, 0.0)))
-    elif surface.curved and params.ablation == "no-connection":
+    elif ablation.coordinate_drift:
         sin_t, cos_t = jnp.sin(q[..., 0]), jnp.cos(q[..., 0])
         spurious = mass * params.radius**2 * sin_t * cos_t * q_dot[..., 0] * q_dot[..., 1]**2
         inter = inter._replace(ablation_power=inter.ablation_power + jnp.sum(jnp.where(active, spurious, 0.0)))
-    christoffel = not (surface.curved and params.ablation == "no-connection")
+    christoffel = not ablation.coordinate_drift
     return surface.generalized_acceleration(q, q_dot, inter.force, mass, frame, christoffel), inter
 
 

@@ -37,7 +37,7 @@ import jax.numpy as jnp
 
 from sphere_md import rotation
 from sphere_md._pytree import dataclass
-from sphere_md.ablations import CHORD, chord_kick
+from sphere_md.ablations import ablation_of, chord_kick
 from sphere_md.forces import interactions
 from sphere_md.integrators.base import Integrator, StepInfo, register, resolve_neighbors
 from sphere_md.params import Params
@@ -135,7 +135,7 @@ def _drift(carry: VerletCarry, v_half, params: Params, dt, omega_half=None):
     if omega_half is not None:
         return rotation.spin_drift(carry.pos, v_half, carry.accel, omega_half, carry.mass, carry.diameter,
                                    params.radius, dt)
-    if params.ablation == "no-connection":
+    if ablation_of(params).coordinate_drift:
         return coordinate_drift(carry.pos, v_half, carry.accel, params.radius, dt)
     return surface.drift(carry.pos, v_half, carry.accel, dt)
 
@@ -150,7 +150,8 @@ def step(carry: VerletCarry, params: Params, t, dt, neighbors=None, second_order
     """
     if params.spin:
         return _step_spin(carry, params, t, dt, neighbors, second_order_velocity)
-    chord = params.ablation in CHORD and params.surface.curved
+    ablation = ablation_of(params)
+    chord = ablation.chord
     gained = jnp.zeros((), carry.pos.dtype)          # KE an ablation's velocity rewrites add in this step
     v_half = carry.vel + 0.5 * dt * carry.accel
     if chord:
@@ -158,7 +159,7 @@ def step(carry: VerletCarry, params: Params, t, dt, neighbors=None, second_order
         gained = gained + kick
     v_before_drift = v_half
     pos, v_half, accel_old = _drift(carry, v_half, params, dt)
-    if params.ablation == "no-connection" and params.surface.curved:
+    if ablation.coordinate_drift:
         # the coordinate drift keeps (theta', phi'), not |v|: its KE change is the ablation's
         gained = gained + 0.5 * jnp.sum(jnp.where(carry.active, carry.mass * (
             jnp.sum(v_half * v_half, -1) - jnp.sum(v_before_drift * v_before_drift, -1)), 0.0))
