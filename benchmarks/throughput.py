@@ -500,7 +500,8 @@ params, state = tp.sphere_system(n, float(sys.argv[4]), dtype)
 before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
 carry, run, _ = tp.sphere_program(params, state, "neighbor", 100, records=2)
 dt, t0 = jnp.asarray(tp.DT, dtype), jnp.asarray(0.0, dtype)
-compiled = simulation.advance.lower(carry, params, dt, t0, integrator="verlet", n_records=2, record_every=50).compile()
+compiled = simulation.advance_program().lower(carry, params, dt, t0, integrator="verlet", n_records=2,
+                                              record_every=50).compile()
 mem = compiled.memory_analysis()
 out = jax.block_until_ready(run(carry))
 peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss

@@ -19,7 +19,6 @@ _os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "3")
 
 from sphere_md import analysis, compile_cache, defects, surfaces, trajectory  # noqa: F401  (modules: sm.analysis, ...)
 from sphere_md._version import __version__
-from sphere_md.ensembles import sweep
 from sphere_md.forces import Interactions, interactions
 from sphere_md.initial import pad_state, random_state
 from sphere_md.io import open_sphere_md, read_final_state, to_xarray, write_netcdf
@@ -29,6 +28,7 @@ from sphere_md.sensitivity import sensitivity
 from sphere_md.simulation import SimulationResult, simulate
 from sphere_md.space import geodesic_distance, sphere_space, strip_space
 from sphere_md.state import State, make_state
+from sphere_md.sweeps import sweep
 from sphere_md.trajectory import simulate_trajectory, write_gsd
 from sphere_md.validation import InputError
 

@@ -122,7 +122,7 @@ def test_a_member_stopped_by_a_guard_is_split_and_counted():
 
 def test_sweep_trajectory_velocities_give_the_kinetic_energy():
     import sphere_md as sm
-    from sphere_md.ensembles import sweep
+    from sphere_md.sweeps import sweep
 
     ds = sweep(sm.Params(), [6.0], [10], replicas=2, steps=200, dt=1e-3, record_every=50, trajectory=True,
                zero_momentum=True)
@@ -289,9 +289,9 @@ def test_member_metrics_windows():
 def test_a_sweep_stopped_early_by_its_guards_pads_the_table():
     """A part whose members all hit a guard ends early (a prefix of the time axis): its members are padded with
     NaN and keep their status; a part on another time axis is refused."""
-    from sphere_md.ensembles import sweep
     from sphere_md.params import Params
     from sphere_md.studies.claims import member_table
+    from sphere_md.sweeps import sweep
 
     long = sweep(Params(), [5.0], [6], replicas=1, steps=200, dt=2e-3, record_every=50)
     short = sweep(Params(), [5.0], [8], replicas=1, steps=100, dt=2e-3, record_every=50)

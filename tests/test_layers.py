@@ -28,9 +28,9 @@ LAYERS = [
     # 6 integrators
     {"integrators", "integrators.base", "integrators.gear", "integrators.verlet"},
     # 7 the run driver
-    {"simulation", "checkpoint"},
+    {"run_loop", "simulation", "checkpoint"},
     # 8 ensembles, sensitivity, trajectories, analysis
-    {"ensembles", "sensitivity", "calibration", "trajectory", "analysis"},
+    {"ensembles", "sweeps", "sensitivity", "calibration", "trajectory", "analysis"},
     # 9 the studies behind sphere-md reproduce
     {"studies", "studies.statistics", "studies.plan", "studies.judge", "studies.claims", "studies.specs",
      "studies.mechanism_verdict", "studies.collision", "studies.mechanism", "studies.checks",

@@ -153,9 +153,9 @@ def test_mechanism_grid_plan():
 def test_switch_on_and_audit_tables_at_test_size():
     """The switch-on continues every complete member of a correct-model sweep with the ablation on (E_inj grows
     from zero there, the correct model's continuation injects nothing); the audit table closes."""
-    from sphere_md.ensembles import sweep
     from sphere_md.params import Params
     from sphere_md.studies.ablation_checks import audit_table, switch_on_table
+    from sphere_md.sweeps import sweep
 
     raw = sweep(Params(), [5.0], [8], replicas=2, steps=200, dt=2e-3, record_every=50, zero_momentum=True)
     chord = switch_on_table(raw, "radial-to-tangential", duration=0.4)

@@ -17,12 +17,12 @@ import numpy as np
 import pytest
 
 from sphere_md import forces, neighbors
-from sphere_md.ensembles import sweep
 from sphere_md.initial import area_fraction, random_state
 from sphere_md.params import Params, theta_bounds
 from sphere_md.simulation import AUTO_NEIGHBOR_MIN_N, initial_carry, resolve_pairs, simulate
 from sphere_md.space import frame_of, pair_geometry, to_embedded
 from sphere_md.state import State, make_state
+from sphere_md.sweeps import sweep
 
 # jitted once for the module (op-by-op dispatch of an N^2 pair loop costs seconds per call)
 all_pairs = jax.jit(forces.all_pairs)

@@ -19,7 +19,7 @@ import pytest
 import xarray as xr
 
 import sphere_md as sm
-from sphere_md import ensembles
+from sphere_md import ensembles, sweeps
 from sphere_md.cli import main
 from sphere_md.io import compressed_encoding, open_sphere_md, write_netcdf
 from sphere_md.simulation import SERIES
@@ -135,7 +135,7 @@ def test_band_width_gives_latitude_per_radius():
 def test_resumed_sweep_is_bitwise_the_uninterrupted_one(grid):
     partial = open_sphere_md(grid["partial_path"])
     assert partial.attrs["status"] == "running" and partial.sizes["time"] == CHUNK // RECORD + 1
-    resumed = ensembles.resume_sweep(partial)
+    resumed = sweeps.resume_sweep(partial)
     ds = grid["ds"]
     assert set(resumed.data_vars) == set(ds.data_vars)
     for name in ds.variables:
@@ -153,7 +153,7 @@ def test_guard_faults_are_per_member(grid):
     result = ensembles.simulate_members(params, states, steps=CHUNK, dt=1e-3, record_every=RECORD, chunk_steps=CHUNK)
     assert ensembles.advance_members._cache_size() == before
     assert sorted(np.flatnonzero(result.fault[:, 0])) == bad
-    ds = ensembles.members_dataset(result, params=params, radii=RADII, ns=NS, replicas=REPLICAS, steps=CHUNK,
+    ds = sweeps.members_dataset(result, params=params, radii=RADII, ns=NS, replicas=REPLICAS, steps=CHUNK,
                                    attrs={"seed": SEED})
     assert ds.attrs["status"].startswith("failed: 2 of 36 members stopped by a guard")
     status = ds.member_status.values.ravel().astype(str)

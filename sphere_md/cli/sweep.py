@@ -15,7 +15,7 @@ import sys
 import time
 
 from sphere_md import checkpoint as ckpt
-from sphere_md import ensembles
+from sphere_md import ensembles, sweeps
 from sphere_md.cli.options import (
     MODEL_DEFAULTS,
     _float,
@@ -194,11 +194,11 @@ def sweep_command(args) -> int:
         started = time.perf_counter()
         try:
             if resume_ds is not None:
-                ds = ensembles.resume_sweep(resume_ds, callback=on_chunk, where=f"--resume file {args.resume!r}")
+                ds = sweeps.resume_sweep(resume_ds, callback=on_chunk, where=f"--resume file {args.resume!r}")
             else:
                 import jax.numpy as jnp
 
-                ds = ensembles.sweep(params, radii, ns, replicas, seed=args.seed, steps=args.steps, dt=args.dt,
+                ds = sweeps.sweep(params, radii, ns, replicas, seed=args.seed, steps=args.steps, dt=args.dt,
                                      record_every=args.record_every, integrator=args.integrator, speed=args.speed,
                                      zero_momentum=args.zero_momentum, band_width=args.band_width,
                                      trajectory=args.trajectory, chunk_steps=every, force=args.force,

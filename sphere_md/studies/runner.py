@@ -21,10 +21,10 @@ import time
 import xarray as xr
 
 from sphere_md._version import __version__
-from sphere_md.ensembles import sweep
 from sphere_md.io import open_sphere_md, write_netcdf
 from sphere_md.params import Params
 from sphere_md.studies import claims, specs
+from sphere_md.sweeps import sweep
 from sphere_md.validation import InputError
 
 

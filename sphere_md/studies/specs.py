@@ -1,6 +1,6 @@
 """The studies of a reproduction grid as data: which sweeps each one runs (its *parts*), and how.
 
-A :class:`Part` is one call of :func:`sphere_md.ensembles.sweep` (radii x ns x replicas, one compiled program);
+A :class:`Part` is one call of :func:`sphere_md.sweeps.sweep` (radii x ns x replicas, one compiled program);
 a :class:`Study` is the parts whose members form one table (:mod:`sphere_md.studies.claims`): a radius sweep
 (one part, or one per radius when N follows the area), a number sweep (one part per N: padding every member
 to the largest N would cost max(N) for all), the gravity-off sphere and strip, the readings, and the dt / 2
