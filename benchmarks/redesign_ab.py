@@ -1,0 +1,85 @@
+"""A/B of the step's cost between two checkouts of sphere_md (issue 20: the redesign must not slow the step).
+
+    python benchmarks/redesign_ab.py --old DIR --new DIR [--n 16000] [--rounds 8] [--steps 400] [--out FILE]
+
+Both trees are imported in child processes (two versions of one package cannot share a process), alternating
+old, new, old, new, ... for ``--rounds`` rounds, so that both see the same minutes of a shared machine's load.  Each
+child builds the throughput benchmark's system with its own tree (benchmarks/throughput.py: N disks on the
+band, area fraction 0.6, float32, the neighbor list, guards on), runs one warm-up chunk (compilation; the
+persistent cache is shared), then times ``--repeats`` chunks of ``--steps`` steps of the package's own run loop and
+reports the median ms per step.  Printed: each round's pair, the median of the per-round ratios new / old and
+their spread (min, max).  Not a test.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import subprocess
+import sys
+import time
+
+CHILD = r"""
+import json, os, statistics, sys, time
+sys.path.insert(0, os.path.join(sys.argv[1], "benchmarks"))
+import jax
+import throughput as tp
+n, steps, repeats = int(sys.argv[2]), int(sys.argv[3]), int(sys.argv[4])
+params, state = tp.sphere_system(n, 0.6, "float32")
+carry, run, _ = tp.sphere_program(params, state, "neighbor", steps)
+carry = jax.block_until_ready(run(carry))
+times = []
+for _ in range(repeats):
+    start = time.perf_counter()
+    carry = jax.block_until_ready(run(carry))
+    times.append(time.perf_counter() - start)
+print(json.dumps(dict(ms_per_step=1e3 * statistics.median(times) / steps, times=times)))
+"""
+
+
+def child(tree: str, n: int, steps: int, repeats: int) -> dict:
+    env = dict(os.environ, PYTHONPATH=tree, JAX_PLATFORMS="cpu")
+    done = subprocess.run([sys.executable, "-c", CHILD, tree, str(n), str(steps), str(repeats)], env=env,
+                          capture_output=True, text=True, timeout=1800)
+    if done.returncode != 0:
+        raise SystemExit(f"the child for {tree} failed: {done.stderr[-2000:]}")
+    return json.loads(done.stdout.strip().splitlines()[-1])
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--old", required=True)
+    parser.add_argument("--new", required=True)
+    parser.add_argument("--n", type=int, default=16000)
+    parser.add_argument("--rounds", type=int, default=8)
+    parser.add_argument("--steps", type=int, default=400)
+    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--out", default=None)
+    args = parser.parse_args(argv)
+    rounds = []
+    started = time.perf_counter()
+    for k in range(args.rounds):
+        old = child(args.old, args.n, args.steps, args.repeats)
+        new = child(args.new, args.n, args.steps, args.repeats)
+        rounds.append(dict(old_ms=old["ms_per_step"], new_ms=new["ms_per_step"],
+                           ratio=new["ms_per_step"] / old["ms_per_step"]))
+        print(f"round {k + 1}: old {old['ms_per_step']:.3f} ms/step, new {new['ms_per_step']:.3f} ms/step, "
+              f"new / old {rounds[-1]['ratio']:.3f}", flush=True)
+    ratios = [r["ratio"] for r in rounds]
+    summary = dict(n=args.n, steps=args.steps, rounds=rounds, median_ratio=statistics.median(ratios),
+                   min_ratio=min(ratios), max_ratio=max(ratios),
+                   old_median_ms=statistics.median(r["old_ms"] for r in rounds),
+                   new_median_ms=statistics.median(r["new_ms"] for r in rounds),
+                   wall_s=time.perf_counter() - started, machine=os.uname().nodename, cores=os.cpu_count())
+    print(f"new / old: median {summary['median_ratio']:.3f} (min {summary['min_ratio']:.3f}, "
+          f"max {summary['max_ratio']:.3f}) over {args.rounds} rounds")
+    if args.out:
+        with open(args.out, "w") as handle:
+            json.dump(summary, handle, indent=1)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
