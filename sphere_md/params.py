@@ -71,7 +71,7 @@ class Params:
     drive_frequency: jnp.ndarray = 0.0
     k_t: jnp.ndarray = 0.0
     wall_friction: jnp.ndarray = 0.0
-    flat: bool = static_field(default=False)
+    flat: bool | None = static_field(default=None)
     surface_name: str = static_field(default="band")
     clamp_normal: bool = static_field(default=False)
     contact_law: str = static_field(default="linear")
@@ -80,13 +80,16 @@ class Params:
     pair_backward: str = static_field(default="autodiff")
 
     def __post_init__(self):
-        # flat=True is the strip by its earlier name: the two fields always agree
+        # flat is the strip by its earlier name, and the two fields always agree: flat=None (the default) takes
+        # the surface's; flat=True is the strip; flat=False is not the strip (the band where surface_name says
+        # strip, as dataclasses.replace(strip, flat=False) asks)
         if self.surface_name not in SURFACES:
             raise ValueError(f"surface_name must be one of {', '.join(SURFACES)}, got {self.surface_name!r}")
         if self.flat and self.surface_name not in ("band", "strip"):
             raise ValueError(f"flat=True is the strip; it contradicts surface_name={self.surface_name!r}")
-        if self.flat:
-            object.__setattr__(self, "surface_name", "strip")
+        if self.flat is not None:
+            surface = "strip" if self.flat else ("band" if self.surface_name == "strip" else self.surface_name)
+            object.__setattr__(self, "surface_name", surface)
         object.__setattr__(self, "flat", self.surface_name == "strip")
 
     @property
@@ -98,10 +101,8 @@ class Params:
     def replace(self, **changes) -> Params:
         import dataclasses
 
-        if "flat" in changes and "surface_name" not in changes:   # flat=False from the strip is the band again
-            changes["surface_name"] = "strip" if changes["flat"] else ("band" if self.flat else self.surface_name)
         if "surface_name" in changes and "flat" not in changes:
-            changes["flat"] = changes["surface_name"] == "strip"
+            changes["flat"] = None     # the new surface decides
         return dataclasses.replace(self, **changes)
 
     def astype(self, dtype) -> Params:
