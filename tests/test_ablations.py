@@ -147,9 +147,10 @@ def test_energy_audit_closes_with_the_injected_energy(ablation, integrator):
 
 def test_every_per_end_ablation_runs_on_the_neighbor_list_like_all_pairs():
     """The same run (60 disks, float64) with the all-pairs loop and with the neighbor list gives the same series,
-    ablation energy included: the chord family, and the coordinate-normal family, whose overlap test needs the
-    list's wider reach (every per-end law's pair loop is compared with all pairs in tests/test_neighbors.py)."""
-    for ablation in ("radial-to-tangential", "coordinate-normal-transported"):
+    ablation energy included, for the coordinate-normal family, whose overlap test needs the list's wider reach
+    (every per-end law's pair loop, the chord family's too, is compared with all pairs in tests/test_neighbors.py;
+    the chord family's energy audit runs in test_energy_audit_closes_with_the_injected_energy)."""
+    for ablation in ("coordinate-normal-transported",):
         params = Params(radius=5.0, ablation=ablation)
         state = random_state(params, 60, seed=2, dtype=np.float64)
         runs = [simulate(params, state, steps=400, dt=1e-3, record_every=100, pairs=pairs).series

@@ -33,12 +33,14 @@ def test_the_undamped_hertz_contact_time_and_restitution(speed):
     assert math.isclose(ratio, 2 ** -0.2, rel_tol=1e-12)
 
 
-def _two_disk_restitution(params, speed, dt):
-    """e measured by sphere_md: two disks on the strip's centre line closing at ``speed``, gravity off."""
+def _two_disk_restitution(params, speed, dt, duration=0.4):
+    """e measured by sphere_md: two disks on the strip's centre line closing at ``speed``, gravity off (they meet
+    after 0.2 d / speed and separate within ~0.1 time units)."""
     params = params.replace(flat=True, gravity=0.0, radius=10.0)
     state = sm.make_state([math.pi / 2, math.pi / 2], [1.0, 1.0 + 1.2 / 10.0], [0.0, 0.0], [speed / 2, -speed / 2],
                           dtype=np.float64)
-    result = sm.simulate(params, state, steps=int(1.0 / dt), dt=dt, record_every=int(1.0 / dt), pairs="all")
+    steps = int(round(duration / dt))
+    result = sm.simulate(params, state, steps=steps, dt=dt, record_every=steps, pairs="all")
     final = result.final_state
     return float(final.v_phi[1] - final.v_phi[0]) / speed
 
@@ -48,7 +50,7 @@ def test_a_sphere_md_collision_has_the_law_s_restitution(law, gamma_n):
     params = sm.Params(contact_law=law, gamma_n=gamma_n)
     speed = 3.0
     expected = float(sm.pair_restitution(params, speed=speed))
-    measured = _two_disk_restitution(params, speed, 2e-5)
+    measured = _two_disk_restitution(params, speed, 5e-5)     # |error| <= 3.5e-4 measured at this dt
     assert abs(measured - expected) < 2e-3, (measured, expected)
     assert 0.0 < expected < 1.0
 

@@ -169,8 +169,9 @@ GRIDS = {"quick": QUICK, "standard": STANDARD, "tiny": TINY, "mechanism": MECHAN
 # The studies whose noise floor is measured (dt / 2 float64 reruns), where a grid does not rerun every main and
 # ablation sweep: the quick grid reruns the two sweeps of the paper's own protocols.
 # The mechanism grids measure dt with their own dt / 2 variants (float32, the same members), not with these.
-# The tiny grid (the tests' end-to-end run) reruns the same two as the quick grid: every path of the rerun code.
-RERUN_STUDIES = {"quick": ("radius_latitude", "number"), "tiny": ("radius_latitude", "number"), "mechanism": (),
+# The tiny grid (the tests' end-to-end run) reruns one of them: every path of the rerun code (a float64 child
+# process, its noise floor in the report), at the cost of one child (the second cost CI ~20 s for the same code).
+RERUN_STUDIES = {"quick": ("radius_latitude", "number"), "tiny": ("radius_latitude",), "mechanism": (),
                  "tiny-mechanism": ()}
 
 
