@@ -35,6 +35,10 @@ def test_the_whole_sphere_is_registered_and_has_no_walls():
     assert not params.surface.walls and not params.surface.gear_coordinates and not params.flat
     with pytest.raises(ValueError, match="contradicts"):
         sm.Params(surface_name="sphere-full", flat=True)
+    # distinct pytree structures: jax 0.10.1 compares custom nodes without their classes, so without the static
+    # name a jitted function of surfaces could run one surface's program on another's (sphere_md.surfaces.sphere)
+    structures = [jax.tree_util.tree_structure(cls(5.0)) for cls in SURFACES.values()]
+    assert all(a != b for k, a in enumerate(structures) for b in structures[k + 1:])
 
 
 def test_a_disk_on_a_meridian_returns_to_its_start_through_both_poles():

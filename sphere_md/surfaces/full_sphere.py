@@ -24,7 +24,7 @@ import math
 import jax.numpy as jnp
 import numpy as np
 
-from sphere_md._pytree import dataclass
+from sphere_md._pytree import dataclass, static_field
 from sphere_md.surfaces.sphere import Sphere, spherical_frame
 
 
@@ -42,7 +42,7 @@ def _rigid_rotation(n, v, mass, radius, xp):
 class FullSphere(Sphere):
     """The whole sphere of radius ``radius`` [d] (a traced leaf): the band's geometry without its parallels."""
 
-    name = "sphere-full"
+    name: str = static_field(default="sphere-full")  # part of the structure (sphere_md.surfaces.sphere.Sphere)
     description = "the whole sphere, no parallels, across the poles (verlet only)"
     curved = True
     walls = False

@@ -16,7 +16,7 @@ import jax.numpy as jnp
 import numpy as np
 from scipy.spatial import ConvexHull, cKDTree
 
-from sphere_md._pytree import dataclass
+from sphere_md._pytree import dataclass, static_field
 from sphere_md.backend import arctan2, safe_divide, safe_norm, sincos
 from sphere_md.surfaces.base import Surface, array_module
 
@@ -136,8 +136,11 @@ class Sphere(Surface):
     """The sphere of radius ``radius`` [d] (a traced leaf), embedded as unit normals n (the centre is R n)."""
 
     radius: jnp.ndarray = 10.0
-
-    name = "band"
+    # a static field, so that the pytree structures of two surfaces differ: jax 0.10.1 compares custom nodes'
+    # structures without their classes (tree_structure(Sphere(1)) == tree_structure(Strip(1)) is True while their
+    # hashes differ), so a jitted function taking surfaces could, at a hash-bucket collision, run one surface's
+    # program on another's positions (seen: tests/test_analysis.py's strip g(s) ~ 0 in ~1 of 10 processes)
+    name: str = static_field(default="band")
     description = "the paper's band of the sphere between two parallels"
     curved = True
     walls = True

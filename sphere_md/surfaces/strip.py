@@ -13,7 +13,7 @@ import jax.numpy as jnp
 import numpy as np
 from scipy.spatial import Delaunay, cKDTree
 
-from sphere_md._pytree import dataclass
+from sphere_md._pytree import dataclass, static_field
 from sphere_md.backend import safe_divide, safe_norm
 from sphere_md.surfaces.base import Surface, array_module
 
@@ -68,8 +68,7 @@ class Strip(Surface):
     """The strip of length 2 pi R along x (periodic) [d]; ``radius`` (a traced leaf) sets the length only."""
 
     radius: jnp.ndarray = 10.0
-
-    name = "strip"
+    name: str = static_field(default="strip")      # part of the structure (sphere_md.surfaces.sphere.Sphere)
     description = "its flat limit, periodic along the band, = --flat"
     curved = False
     walls = True
