@@ -103,6 +103,20 @@ def params_attrs(params) -> dict:
     }
 
 
+def label_variables(ds: xr.Dataset) -> None:
+    """Units and long names of a run's or a sweep's series and final state, in place (one table for both)."""
+    for name, (units, long_name) in SERIES_ATTRS.items():
+        if name in ds:
+            ds[name].attrs.update(units=units, long_name=long_name)
+    for name, units in (("theta", "rad"), ("phi", "rad"), ("v_theta", "sqrt(g d)"), ("v_phi", "sqrt(g d)")):
+        ds[name].attrs["units"] = units
+    if "omega" in ds:
+        ds["omega"].attrs.update(units="sqrt(g / d)", long_name="disk spin about the normal")
+    if "kinetic_energy_spin" in ds:
+        ds["kinetic_energy_spin"].attrs.update(units="m g d", long_name="spin kinetic energy sum I omega^2 / 2")
+    ds.time.attrs["units"] = "sqrt(d / g)"
+
+
 def to_xarray(result, attrs: dict | None = None) -> xr.Dataset:
     """A :class:`sphere_md.simulation.SimulationResult` as an xarray Dataset in the contract.md layout.
 
@@ -135,16 +149,7 @@ def to_xarray(result, attrs: dict | None = None) -> xr.Dataset:
             if name in series:
                 data[name] = (("time", "particle"), np.asarray(series[name]))
     ds = xr.Dataset(data, coords={"time": np.asarray(series["time"], dtype=np.float64)})
-    for name, (units, long_name) in SERIES_ATTRS.items():
-        if name in ds:
-            ds[name].attrs.update(units=units, long_name=long_name)
-    for name, units in (("theta", "rad"), ("phi", "rad"), ("v_theta", "sqrt(g d)"), ("v_phi", "sqrt(g d)")):
-        ds[name].attrs["units"] = units
-    if "omega" in ds:
-        ds["omega"].attrs.update(units="sqrt(g / d)", long_name="disk spin about the normal")
-    if "kinetic_energy_spin" in ds:
-        ds["kinetic_energy_spin"].attrs.update(units="m g d", long_name="spin kinetic energy sum I omega^2 / 2")
-    ds.time.attrs["units"] = "sqrt(d / g)"
+    label_variables(ds)
     out = {"format": FORMAT_NAME, **params_attrs(result.params), **library_versions()}
     out.update({k: v for k, v in result.options.items()})
     out["n"] = int(np.sum(np.asarray(state.active)))

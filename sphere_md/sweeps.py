@@ -29,9 +29,9 @@ from sphere_md.initial import (
 from sphere_md.integrators import get_integrator
 from sphere_md.io import (
     FORMAT_NAME,
-    SERIES_ATTRS,
     FileFormatError,
     attr_value,
+    label_variables,
     library_versions,
     params_attrs,
     static_params_from_attrs,
@@ -99,16 +99,7 @@ def members_dataset(result: MembersResult, *, params: Params, radii, ns, replica
     coords = {"radius": np.asarray(radii, np.float64), "n": np.asarray(ns, np.int64),
               "replica": np.arange(replicas, dtype=np.int64), "time": np.asarray(series["time"], np.float64)}
     ds = xr.Dataset(data, coords=coords)
-    for name, (units, long_name) in SERIES_ATTRS.items():
-        if name in ds:
-            ds[name].attrs.update(units=units, long_name=long_name)
-    for name, units in (("theta", "rad"), ("phi", "rad"), ("v_theta", "sqrt(g d)"), ("v_phi", "sqrt(g d)")):
-        ds[name].attrs["units"] = units
-    if "omega" in ds:
-        ds["omega"].attrs.update(units="sqrt(g / d)", long_name="disk spin about the normal")
-    if "kinetic_energy_spin" in ds:
-        ds["kinetic_energy_spin"].attrs.update(units="m g d", long_name="spin kinetic energy sum I omega^2 / 2")
-    ds.time.attrs["units"] = "sqrt(d / g)"
+    label_variables(ds)
     ds.radius.attrs.update(units="d", long_name="sphere radius R")
     ds["active"].attrs["long_name"] = "1 for a real disk, 0 for a padding slot (per n)"
     ds["member_status"].attrs["long_name"] = "complete, running, or failed: <why> at step <k> (disk <i>)"
