@@ -6,7 +6,8 @@ Issue 21, item 5 (c): what a user pays for the first and for the next run.
 * cold: a new process with an empty compilation-cache folder (SPHERE_MD_CACHE_DIR), so every program compiles;
 * warm: the same command again, every program loaded from that cache;
 each the whole process's wall time (start-up, import, placement, compile or load, stepping, the file), with the
-number of XLA compilations from JAX's own log (JAX_LOG_COMPILES=1: "Finished XLA compilation of <name>") and
+number of XLA programs from JAX's own log (JAX_LOG_COMPILES=1: "Finished XLA compilation of <name>", logged for
+a program loaded from the persistent cache too) and
 those of the run loop (scan_records / advance).  LAMMPS gran/hooke runs the same 100 disks on the strip of the
 band's width and length (2 pi R x 2 R L, gravity, walls; benchmarks/falling_pile.py's input, 10 000 steps after
 none), on 1 and 2 MPI ranks, by its "Loop time" and by its process's wall time.  Printed, never asserted.
@@ -77,7 +78,7 @@ def main(argv=None) -> int:
         lammps = [] if args.no_lammps else [lammps_run(r, workdir) for r in (1, 2)]
     rows = [("sphere_md cold (empty cache)", cold["wall_s"], f"{cold['xla_compilations']} XLA programs, run loop "
              f"{cold['run_loop_compilations']}"),
-            ("sphere_md warm (cache filled)", warm["wall_s"], f"{warm['xla_compilations']} compiled")]
+            ("sphere_md warm (cache filled)", warm["wall_s"], f"{warm['xla_compilations']} programs, loaded from the cache")]
     for lam in lammps:
         if "skipped" not in lam:
             rows.append((f"LAMMPS {lam['ranks']} rank(s)", lam["process_wall_s"], f"loop {lam['loop_s']:.3f} s"))
