@@ -59,7 +59,7 @@ res.to_xarray()
 
 # %%
 states4 = ensemble_states(params, 12, 4, seed=10, dtype=jnp.float64)
-long = dict(steps=1500, dt=2e-3, record_every=25)
+long = dict(steps=1000, dt=2e-3, record_every=25)
 ke, jac, _ = kinetic_energy_jacobian(params, states4, ("gamma_n",), **long)
 _, jac_w, _ = kinetic_energy_jacobian(params, states4, ("gamma_n",), window=1.0, **long)
 times = 2e-3 * 25 * np.arange(ke.shape[1])
