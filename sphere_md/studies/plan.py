@@ -142,9 +142,11 @@ STANDARD = Grid(name="standard", duration=200.0, dt=2e-3, record_every=125, repl
                 reading_duration=100.0, check_duration=40.0)
 TINY = Grid(name="tiny", duration=1.0, dt=2e-3, record_every=25, replicas=2, radii=(5.0, 8.0), n_fixed=12,
             radius_fixed=6.0, ns=(6, 12), area_fraction=0.02, band_width=2 * 5.0 * math.pi / 4,
-            ablations=("no-connection",), ablation_replicas=2, gravity_off_radii=(5.0,), gravity_off_duration=0.5,
+            ablations=("no-connection",), ablation_replicas=2, gravity_off_radii=(5.0,), gravity_off_duration=1.0,
             readings=("ours",), reading_radii=(5.0, 8.0), reading_ns=(6, 12), reading_replicas=2,
-            reading_duration=0.5, check_duration=1.0)
+            reading_duration=1.0, check_duration=1.0)
+# (the tiny grid's readings and gravity-off runs last as long as its main sweeps: members of the same shapes then
+# share one compiled program, four fewer to compile in the tests' end-to-end run)
 # Mechanism: every ablation of sphere_md.ablations beside the correct model, claim by claim, on the paper's two
 # radius protocols and its N sweep (the issue "Find the mistake behind the paper").  6 replicas (the same seeds
 # for every model), T = 200 as in the standard grid (4.5 settling times of its slowest correct member; the
