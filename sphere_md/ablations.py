@@ -68,7 +68,8 @@ def reach_margin(params, diameter):
     return factor * diameter * diameter * jnp.tan(params.latitude) / params.radius
 
 
-def _frame_difference(geometry, pos_i, pos_j, vel_i, vel_j, frames_i, frames_j, pair_mask, d_ij, m_e, params, law):
+def _frame_difference(geometry, correct, pos_i, pos_j, vel_i, vel_j, frames_i, frames_j, pair_mask, d_ij, m_e, params,
+                      law):
     """The relative velocity v_i - (v_j's (v_theta, v_phi) read in i's frame); the correct normals and overlap."""
     s, t_ij, t_ji, b, overlap, touching = geometry
     (e_theta_i, e_phi_i), (e_theta_j, e_phi_j) = frames_i, frames_j
@@ -80,8 +81,8 @@ def _frame_difference(geometry, pos_i, pos_j, vel_i, vel_j, frames_i, frames_j, 
     return force, -(fn - el)[..., None] * t_ij + fs[..., None] * b, None
 
 
-def _chord_direction(geometry, pos_i, pos_j, vel_i, vel_j, frames_i, frames_j, pair_mask, d_ij, m_e, params, law,
-                     correct=None):
+def _chord_direction(geometry, correct, pos_i, pos_j, vel_i, vel_j, frames_i, frames_j, pair_mask, d_ij, m_e, params,
+                     law):
     """The correct F_n along the chord: its tangent part -F_n cos(a) t_ij, its radial part F_n sin(a) the load."""
     s, t_ij, t_ji, b, overlap, touching = geometry
     normal, shear, correct_dissipative = correct
@@ -91,7 +92,7 @@ def _chord_direction(geometry, pos_i, pos_j, vel_i, vel_j, frames_i, frames_j, p
 
 
 def _coordinate_normal(transported: bool):
-    def rule(geometry, pos_i, pos_j, vel_i, vel_j, frames_i, frames_j, pair_mask, d_ij, m_e, params, law):
+    def rule(geometry, correct, pos_i, pos_j, vel_i, vel_j, frames_i, frames_j, pair_mask, d_ij, m_e, params, law):
         """The paper's literal n, s and r_ij in (theta, phi) at disk i; the relative velocity the difference of the
         components (``transported``: the correct v_i - T_(j->i) v_j)."""
         s, t_ij, t_ji, b, overlap, touching = geometry
@@ -190,9 +191,9 @@ def ablated_pair_end(pos_i, pos_j, vel_i, vel_j, d_ij, m_e, pair_mask, params, f
     if rule is None:
         raise ValueError(f"ablated_pair_end has no per-end law for ablation {params.ablation!r}")
     geometry = (s, t_ij, t_ji, b, overlap, touching)
-    extra = {"correct": (normal, shear, correct_dissipative)} if rule is _chord_direction else {}
-    force, law_dissipative, radial = rule(geometry, pos_i, pos_j, vel_i, vel_j, frames_i, frames_j, pair_mask, d_ij,
-                                          m_e, params, normal_and_shear, **extra)
+    # every rule sees the pair's geometry and the correct law's (F_n, F_s, dissipative force) at it
+    force, law_dissipative, radial = rule(geometry, (normal, shear, correct_dissipative), pos_i, pos_j, vel_i, vel_j,
+                                          frames_i, frames_j, pair_mask, d_ij, m_e, params, normal_and_shear)
     radial = jnp.zeros_like(s) if radial is None else radial
     ablation_power = jnp.sum((force - correct_force) * vel_i, -1)
     return (force, correct_power, energy, touching, jnp.where(touching, overlap / d_ij, 0.0), ablation_power, radial,

@@ -25,10 +25,6 @@ from sphere_md.pair_loops import all_pairs, deepest, no_ablation  # noqa: F401  
 from sphere_md.params import Params
 from sphere_md.rotation import wall_friction_terms
 
-# the names of earlier versions
-_normal_and_shear = normal_and_shear
-_deepest = deepest
-
 
 class Interactions(NamedTuple):
     """Result of one force evaluation (per system; arrays are per disk).

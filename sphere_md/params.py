@@ -16,7 +16,7 @@ import jax.numpy as jnp
 
 from sphere_md._pytree import dataclass, static_field
 from sphere_md.contact_laws import CONTACT_LAWS as CONTACT_LAW_OBJECTS
-from sphere_md.contact_laws import LinearLaw, damped_oscillator_time, reference_impact_speed
+from sphere_md.contact_laws import damped_oscillator_time, reference_impact_speed
 from sphere_md.surfaces import SURFACES, Surface
 
 CONTACT_LAWS = tuple(CONTACT_LAW_OBJECTS)
@@ -133,11 +133,6 @@ def band_area(params: Params):
     return params.surface.zone_area(params.latitude)
 
 
-def _damped_oscillator_time(omega0_sq, beta):
-    """:func:`sphere_md.contact_laws.damped_oscillator_time` (its name in earlier versions)."""
-    return damped_oscillator_time(omega0_sq, beta)
-
-
 def contact_law(params: Params):
     """The law object of ``params.contact_law`` (:mod:`sphere_md.contact_laws`)."""
     return CONTACT_LAW_OBJECTS[params.contact_law]
@@ -153,19 +148,15 @@ def pair_contact_time(params: Params, mass=1.0, speed=None):
     """Disk-disk contact time of the law at impact speed ``speed`` (default :func:`impact_speed`), m_eff = m/2
     [sqrt(d/g)].  Linear law: t_c = pi / sqrt(omega0^2 - beta^2) with omega0^2 = K_n / m_eff and beta =
     m gamma_n / (2 m_eff) = gamma_n (the dashpot uses m_e = m), any speed; the paper's numbers give 0.054."""
-    law = contact_law(params)
-    if law is not LinearLaw and speed is None:
-        speed = impact_speed(params)
-    return law.contact_time(params.k_n, params.gamma_n, mass, speed)
+    speed = impact_speed(params) if speed is None else speed
+    return contact_law(params).contact_time(params.k_n, params.gamma_n, mass, speed)
 
 
 def pair_restitution(params: Params, mass=1.0, speed=None):
     """Restitution of a head-on disk-disk impact: e = exp(-beta t_c) for the linear law (0.26 for the paper);
     for Hertz at ``speed`` (default :func:`impact_speed`), integrated on the host."""
-    law = contact_law(params)
-    if law is not LinearLaw and speed is None:
-        speed = float(impact_speed(params))
-    return law.restitution(params.k_n, params.gamma_n, mass, speed)
+    speed = impact_speed(params) if speed is None else speed
+    return contact_law(params).restitution(params.k_n, params.gamma_n, mass, speed)
 
 
 def wall_damping(params: Params):

@@ -7,8 +7,8 @@ moves Rb along the geodesic with initial tangent dR (the exp map).  A surface gi
 ``surface.space()`` (:mod:`sphere_md.surfaces`).
 
 The geometry itself lives in the surface objects (:mod:`sphere_md.surfaces`); the functions below that take
-``(radius, flat)`` are kept for scripts written against earlier versions and delegate to them.  The package
-does not call them.
+``(radius, flat)`` are kept for scripts written against earlier versions (and the tests that predate the
+surfaces) and delegate to them.  The package itself does not call them.
 """
 
 from __future__ import annotations

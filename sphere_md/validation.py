@@ -17,6 +17,7 @@ import warnings
 import numpy as np
 
 from sphere_md.ablations import ABLATION_RULES
+from sphere_md.contact_laws import damped_oscillator_time
 from sphere_md.initial import FORCED_AREA_FRACTION, MAX_AREA_FRACTION, area_fraction
 from sphere_md.inputs import InputError, _number, check_int, check_range  # noqa: F401  (re-exported)
 from sphere_md.params import (
@@ -24,7 +25,6 @@ from sphere_md.params import (
     CONTACT_LAWS,
     PAIR_BACKWARDS,
     Params,
-    _damped_oscillator_time,
     contact_time,
     pair_contact_time,
     wall_damping,
@@ -126,7 +126,7 @@ def check_time_step(params: Params, dt: float, force: bool = False, mass=None):
         m = np.sort(np.asarray(mass, np.float64).reshape(-1))
         m_pair = float(2 * m[0] * m[1] / (m[0] + m[1])) if m.size > 1 else float(m[0])
         t_pair = float(pair_contact_time(params, m_pair))
-        t_wall = float(_damped_oscillator_time(params.k_n / float(m[0]), wall_damping(params) / 2.0))
+        t_wall = float(damped_oscillator_time(params.k_n / float(m[0]), wall_damping(params) / 2.0))
         t_c = min(t_pair, t_wall)
         detail = (f" of the lightest disks (smallest pair effective mass m_e = {m_pair:.3g}, smallest mass "
                   f"{m[0]:.3g}")

@@ -114,9 +114,9 @@ def geometry_from_init(args):
         raise InputError(f"latitude {lat_given:g} deg contradicts the --init file's latitude {latitude:g} deg")
     if args.n is not None and args.n != state.n:
         raise InputError(f"--n {args.n} contradicts the --init file's {state.n} disks; drop --n")
-    surface = static_params_from_attrs(attrs).surface_name
-    if surface != surface_of_args(args):
-        raise InputError(f"--init file is on the surface {surface!r}, the options give {surface_of_args(args)!r}: give "
+    surface, given = static_params_from_attrs(attrs).surface_name, surface_of_args(args)
+    if surface != given:
+        raise InputError(f"--init file is on the surface {surface!r}, the options give {given!r}: give "
                          f"--surface {surface} (or --flat for the strip) exactly as the file was written")
     return state, radius, latitude
 

@@ -99,13 +99,6 @@ class GearCarry:
     ablation_power: jnp.ndarray       # an ablation's injected power at the last force call (0 without one)
 
 
-def chart_to_embedded(q, q_dot, params: Params):
-    """(q, q') -> embedded (pos, vel), each (N, 3), and the frame (e_theta, e_phi) (None on the strip): the
-    surface's map of its generalized coordinates (sphere: the unit normal and v = R theta' e_theta +
-    R sin(theta) phi' e_phi; strip: (x, y, 0) and (x', y', 0))."""
-    return params.surface.from_generalized(q, q_dot)
-
-
 def _neighbor_kwargs(neighbors):
     """``neighbors=`` for :func:`sphere_md.forces.interactions` only when a list is given (None = all pairs)."""
     return {} if neighbors is None else {"neighbors": neighbors}
@@ -124,7 +117,7 @@ def coordinate_acceleration(q, q_dot, active, diameter, mass, params: Params, t,
     if ablation.verlet_only:
         raise ValueError(f"the {params.ablation} ablation is a velocity rewrite of Verlet's kicks with no "
                          "continuous-time form: Gear cannot carry it (use the verlet integrator)")
-    pos, vel, frame = chart_to_embedded(q, q_dot, params)
+    pos, vel, frame = params.surface.from_generalized(q, q_dot)
     inter = interactions(pos, vel, active, diameter, mass, params, t, **_neighbor_kwargs(neighbors))
     surface = params.surface
     if ablation.chord:   # the radial-to-tangential kick's continuous form: a thrust along v
@@ -141,19 +134,9 @@ def coordinate_acceleration(q, q_dot, active, diameter, mass, params: Params, t,
     return surface.generalized_acceleration(q, q_dot, inter.force, mass, frame, christoffel), inter
 
 
-def _chart_of_state(state: State, params: Params):
-    """(q, q') of a State: (theta, phi) and (v_theta / R, v_phi / (R sin theta)); strip: (x, y), (v_x, v_y)."""
-    return params.surface.generalized(state.theta, state.phi, state.v_theta, state.v_phi)
-
-
-def _wrap(q0, params: Params):
-    """phi into [0, 2 pi) (sphere), x into [0, 2 pi R) (strip): the periodic coordinate."""
-    return params.surface.wrap_generalized(q0)
-
-
 @jax.jit
 def _initial_carry(state: State, params: Params, t, neighbors=None) -> GearCarry:
-    q0, q1 = _chart_of_state(state, params)
+    q0, q1 = params.surface.generalized(state.theta, state.phi, state.v_theta, state.v_phi)
     args = (state.active, state.diameter, state.mass, params)
     q2, inter = coordinate_acceleration(q0, q1, *args, t, neighbors)
     h = STARTUP_STEP * contact_time(params).astype(q0.dtype)
@@ -210,7 +193,7 @@ def step(carry: GearCarry, params: Params, t, dt, neighbors=None, coefficients=C
     increment = jnp.einsum("j,njd->nd", taylor[0, 1:], carry.derivatives[:, 1:])
     q_predicted = q0 + (increment + carry.position_low)
     # the same embedding as coordinate_acceleration's (computed once: XLA merges the two)
-    neighbors = resolve_neighbors(neighbors, lambda: chart_to_embedded(q_predicted, predicted[:, 0], params)[0])
+    neighbors = resolve_neighbors(neighbors, lambda: params.surface.from_generalized(q_predicted, predicted[:, 0])[0])
     accel, inter = coordinate_acceleration(q_predicted, predicted[:, 0], carry.active, carry.diameter, carry.mass,
                                            params, t + dt, neighbors)
     error = accel - predicted[:, 1]
@@ -220,7 +203,7 @@ def step(carry: GearCarry, params: Params, t, dt, neighbors=None, coefficients=C
     y = increment + gains[0] * error + carry.position_low
     total = q0 + y
     low = y - (total - q0)
-    derivatives = jnp.concatenate([_wrap(total, params)[:, None], higher], axis=1)
+    derivatives = jnp.concatenate([params.surface.wrap_generalized(total)[:, None], higher], axis=1)
     info = StepInfo(0.5 * dt * (carry.dissipated_power + inter.dissipated_power),
                     0.5 * dt * (carry.injected_power + inter.injected_power), inter, neighbors,
                     0.5 * dt * (carry.ablation_power + inter.ablation_power))
@@ -239,7 +222,7 @@ def to_state(carry: GearCarry, params: Params) -> State:
 def positions(carry: GearCarry, params: Params):
     """Embedded positions (N, 3) of the carry (unit normals; (x, y, 0) on the strip), for the neighbor list."""
     q = carry.derivatives[:, 0] + carry.position_low
-    return chart_to_embedded(q, carry.derivatives[:, 1], params)[0]
+    return params.surface.from_generalized(q, carry.derivatives[:, 1])[0]
 
 
 @register("gear")

@@ -33,8 +33,8 @@ import xarray as xr
 
 from sphere_md.params import Params, pair_contact_time, pair_restitution
 from sphere_md.simulation import simulate
-from sphere_md.space import to_embedded
 from sphere_md.state import make_state
+from sphere_md.surfaces import Sphere
 
 NOMINAL_GAP = 0.2   # [d] surface gap at t = 0 (rounded up so the contact starts at start_phase of a step)
 TAIL_STEPS = 20     # free-flight steps kept after the contact has ended
@@ -44,7 +44,7 @@ def _angular_momentum(theta, phi, v_theta, v_phi, mass, radius, flat):
     """L = R sum m n x v (sphere, 3-vector); on the strip [0, 0, R P_x] (its analogue, documented)."""
     if flat:
         return np.array([0.0, 0.0, radius * float(np.sum(mass * v_phi))])
-    n, v = (np.asarray(x) for x in to_embedded(theta, phi, v_theta, v_phi, radius, flat=False))
+    n, v = (np.asarray(x) for x in Sphere(radius).embed(theta, phi, v_theta, v_phi))
     return radius * np.sum(mass[:, None] * np.cross(n, v), axis=0)
 
 

@@ -18,12 +18,4 @@ from sphere_md.surfaces.strip import Strip, strip_space
 SURFACES = {Sphere.name: Sphere, Strip.name: Strip, FullSphere.name: FullSphere}
 
 
-def surface_named(name: str, radius) -> Surface:
-    """The surface called ``name`` (a key of :data:`SURFACES`) with radius ``radius`` [d]."""
-    try:
-        return SURFACES[name](radius)
-    except KeyError:
-        raise ValueError(f"surface must be one of {', '.join(SURFACES)}, got {name!r}") from None
-
-
-__all__ = ["SURFACES", "FullSphere", "Sphere", "Strip", "Surface", "sphere_space", "strip_space", "surface_named"]
+__all__ = ["SURFACES", "FullSphere", "Sphere", "Strip", "Surface", "sphere_space", "strip_space"]

@@ -113,7 +113,3 @@ class Surface:
         lever = self.axis_lever(theta)
         omega = np.sum(lever * v_phi) / np.sum(lever**2)
         return v_theta, v_phi - omega * lever
-
-    def speed_of(self, vel):
-        """|v| of embedded velocities (..., 3) [d / time]."""
-        return jnp.sqrt(jnp.sum(vel * vel, -1))

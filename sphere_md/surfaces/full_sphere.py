@@ -30,8 +30,7 @@ from sphere_md.surfaces.sphere import Sphere, spherical_frame
 
 def _rigid_rotation(n, v, mass, radius, xp):
     """(L, I) of disks at unit normals n with tangent velocities v: L = sum m R n x v, I = sum m R^2 (1 - n n^T)."""
-    moment = (mass * radius)[..., None] * xp.cross(n, v) if xp is np else (mass * radius)[..., None] * jnp.cross(n, v)
-    angular = xp.sum(moment, axis=-2)
+    angular = xp.sum((mass * radius)[..., None] * xp.cross(n, v), axis=-2)
     eye = xp.eye(3, dtype=n.dtype)
     weight = (mass * radius * radius)[..., None, None]
     inertia = xp.sum(weight * (eye - n[..., :, None] * n[..., None, :]), axis=-3)

@@ -208,10 +208,6 @@ class Sphere(Surface):
         tangent where the two tangent planes meet (sphere_md.rotation)."""
         return self.radius * jnp.tan(0.5 * s / self.radius)
 
-    def radial_sine(self, s):
-        """sin(s / 2R): the radial (out-of-surface) part of a unit chord force (physics.md section 3)."""
-        return jnp.sin(0.5 * s / self.radius)
-
     def squared_chord(self, pos_i, pos_j):
         """|n_i - n_j|^2 of unit normals [-]."""
         delta = pos_j - pos_i
@@ -301,11 +297,6 @@ class Sphere(Surface):
         """The band's extent along gravity, 2 R sin(L) [d]."""
         xp = array_module(self.radius, latitude)
         return 2.0 * self.radius * xp.sin(latitude)
-
-    def strip_area(self, theta_lo, theta_hi):
-        """Area between the polar angles theta_lo < theta_hi, 2 pi R^2 (cos theta_lo - cos theta_hi) [d^2]."""
-        xp = array_module(self.radius, theta_lo, theta_hi)
-        return 2.0 * xp.pi * self.radius**2 * (xp.cos(theta_lo) - xp.cos(theta_hi))
 
     def parallel_length(self, theta):
         """Length of the parallel at polar angle theta, 2 pi R sin(theta) [d]."""

@@ -123,10 +123,6 @@ class Strip(Surface):
         """s / 2 [d]: the contact point half way between the centres."""
         return 0.5 * s
 
-    def radial_sine(self, s):
-        """0: a chord of the plane has no out-of-surface part."""
-        return jnp.zeros_like(s)
-
     def squared_chord(self, pos_i, pos_j):
         """The squared minimum-image distance (x periodic) [d^2]."""
         delta = pos_j - pos_i
@@ -196,11 +192,6 @@ class Strip(Surface):
         """The strip's extent along gravity, 2 R L [d]."""
         array_module(self.radius, latitude)
         return 2.0 * self.radius * latitude
-
-    def strip_area(self, theta_lo, theta_hi):
-        """Area between the chart levels theta_lo < theta_hi, 2 pi R x R (theta_hi - theta_lo) [d^2]."""
-        xp = array_module(self.radius, theta_lo, theta_hi)
-        return 2.0 * xp.pi * self.radius * self.radius * (theta_hi - theta_lo)
 
     def parallel_length(self, theta):
         """2 pi R at every level [d]."""
