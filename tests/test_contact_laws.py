@@ -71,3 +71,13 @@ def test_the_time_step_rule_asks_the_law():
     check_time_step(linear, dt)
     with pytest.raises(InputError, match="t_c"):
         check_time_step(hertz, dt)
+
+
+def test_the_papers_damping_all_but_captures_hertz_pairs():
+    """The README's note: with gamma_n = 25 and K_n = 2000 a Hertz pair is captured (e = 0) up to v = 10 and
+    barely rebounds at the checks' impact speed; the rebound grows with speed (a linear dashpot on a Hertz spring)."""
+    hertz = sm.Params(contact_law="hertz")
+    assert [HertzLaw.restitution(2000.0, 25.0, 1.0, v) for v in (1.0, 3.0, 10.0)] == [0.0, 0.0, 0.0]
+    at_check = float(sm.pair_restitution(hertz))
+    assert 0.0 < at_check < 1e-3 < float(sm.pair_restitution(hertz, speed=30.0)) < 0.1
+
