@@ -127,5 +127,8 @@ CONTACT_LAWS = {LinearLaw.name: LinearLaw, HertzLaw.name: HertzLaw}
 
 def reference_impact_speed(speed, gravity, height):
     """The fastest head-on impact a run is checked for: two disks each at the speed of a fall through the
-    height ``height`` [d] from the initial ``speed``, closing at 2 sqrt(v0^2 + 2 g H) [sqrt(g d)] (traceable)."""
-    return 2.0 * jnp.sqrt(jnp.square(speed) + 2.0 * jnp.maximum(gravity, 0.0) * height)
+    height ``height`` [d] from the initial ``speed``, closing at 2 sqrt(v0^2 + 2 g H) [sqrt(g d)]: numpy for host
+    numbers (the CLI's checks, which must not compile eager jax operations at start-up), jax.numpy when traced."""
+    host = all(isinstance(v, (int, float, np.ndarray, np.generic)) for v in (speed, gravity, height))
+    xp = np if host else jnp
+    return 2.0 * xp.sqrt(xp.square(speed) + 2.0 * xp.maximum(gravity, 0.0) * height)
