@@ -51,13 +51,13 @@ def publish(out_dir: str, results: str = RESULTS, summary: str = SUMMARY, grid_n
     with open(os.path.join(results, "metrics.json")) as handle:
         metrics = json.load(handle)
     planned = [s.name for s in specs.studies(plan.GRIDS[grid_name])]
-    text = summary_text(metrics, planned)
+    text = summary_text(metrics, planned, grid_name, os.path.relpath(results, os.path.dirname(summary)))
     with open(summary, "w") as handle:
         handle.write(text)
     return text
 
 
-def summary_text(metrics: dict, planned: list) -> str:
+def summary_text(metrics: dict, planned: list, grid_name: str = "mechanism", results_name: str = "mechanism") -> str:
     """docs/results/mechanism.md from metrics.json (a pure function: every number and verdict comes from it)."""
     from sphere_md.studies import plan
 
@@ -69,15 +69,15 @@ def summary_text(metrics: dict, planned: list) -> str:
     lines = [
         "# Which mistake reproduces the paper: every ablation claim by claim",
         "",
-        "Command: `python experiments/paper_mechanism.py --out DIR` (= `sphere-md reproduce --out DIR --grid "
-        "mechanism`, then this file from its metrics.json); the full report with every estimate and CI is "
-        "[mechanism/REPORT.md](mechanism/REPORT.md), re-rendered by `sphere-md reproduce --report "
-        "docs/results/mechanism`.",
+        f"Command: `python experiments/paper_mechanism.py --out DIR --grid {grid_name}` (= `sphere-md reproduce "
+        f"--out DIR --grid {grid_name}`, then this file from its metrics.json); the full report with every "
+        f"estimate and CI is [{results_name}/REPORT.md]({results_name}/REPORT.md), re-rendered by `sphere-md "
+        f"reproduce --report docs/results/{results_name}`.",
         "",
         f"Studies finished: {len(done)} of {len(planned)} planned; simulation wall time of those {wall:.0f} s "
         f"({wall / 3600:.2f} h, 2-core machine, float32)."
         + (" Not yet run (the grid continues with the same command; from a fresh checkout, `cp -r "
-           "docs/results/mechanism DIR` first: a finished table is reused by its signature): "
+           f"docs/results/{results_name} DIR` first: a finished table is reused by its signature): "
            + ", ".join(f"`{m}`" for m in missing) + "." if missing else ""),
         "",
         "## Claim by claim (verdicts; the estimates are in REPORT.md)",
@@ -111,7 +111,7 @@ def summary_text(metrics: dict, planned: list) -> str:
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", required=True, help="the mechanism grid's folder (run or continued there)")
-    parser.add_argument("--grid", default="mechanism", choices=("mechanism", "tiny-mechanism"))
+    parser.add_argument("--grid", default="mechanism", choices=("mechanism", "mechanism-long", "tiny-mechanism"))
     parser.add_argument("--judge-only", action="store_true", help="do not simulate: publish what the folder holds")
     parser.add_argument("--results", default=RESULTS)
     parser.add_argument("--summary", default=SUMMARY)

@@ -14,7 +14,7 @@ import pytest
 
 from sphere_md.ablations import CHORD, chord_kick
 from sphere_md.forces import all_pairs, interactions
-from sphere_md.initial import random_state
+from sphere_md.initial import pad_state, random_state
 from sphere_md.params import ABLATIONS, Params
 from sphere_md.simulation import simulate
 from sphere_md.space import frame_of, pair_geometry, spherical_frame
@@ -110,10 +110,17 @@ def test_refusals():
                  integrator="gear")
 
 
-def _audit(params, integrator, dt, n=24, duration=2.0):
+# Every run of this file with N_SLOTS disk slots records every RECORD_EVERY steps in chunks of CHUNK_STEPS, so the
+# audit at dt and at dt / 2 and the head-on pair (padded to N_SLOTS) run one compiled program per ablation and
+# integrator (dt, the radius and gravity are traced; a test's time here is its compilation).
+N_SLOTS, RECORD_EVERY, CHUNK_STEPS = 24, 100, 2000
+
+
+def _audit(params, integrator, dt, n=N_SLOTS, duration=2.0):
     state = random_state(params, n, seed=1, dtype=np.float64)
     steps = int(round(duration / dt))
-    result = simulate(params, state, steps=steps, dt=dt, record_every=steps // 20, integrator=integrator)
+    result = simulate(params, state, steps=steps, dt=dt, record_every=RECORD_EVERY, chunk_steps=CHUNK_STEPS,
+                      integrator=integrator)
     s = result.series
     audit = s["total_energy"] + s["dissipated_energy"] - s["injected_energy"]
     scale = np.max(s["kinetic_energy"]) + s["dissipated_energy"][-1] + np.max(np.abs(s["injected_energy"]))
@@ -164,13 +171,13 @@ def test_head_on_state_on_the_equator_stays_there_under_every_ablation():
     (the symmetry forbids anything else); the chord family changes the rebound (it pushes at equal speeds)."""
     radius = 3.0
     half = 1.10037 / (2 * radius)      # the contact starts inside a step, not on one (round-off would decide)
-    state = make_state(np.full(2, np.pi / 2), np.array([-half, half]), np.zeros(2), np.array([1.0, -1.0]),
-                       dtype=np.float64)
+    state = pad_state(make_state(np.full(2, np.pi / 2), np.array([-half, half]), np.zeros(2),
+                                 np.array([1.0, -1.0]), dtype=np.float64), N_SLOTS)
     finals = {}
     for ablation in ABLATIONS:
         p = Params(radius=radius, gravity=0.0, ablation=ablation)
-        r = simulate(p, state, steps=1000, dt=1e-4, record_every=100)
-        assert np.max(np.abs(np.asarray(r.final_state.theta) - np.pi / 2)) < 1e-9
+        r = simulate(p, state, steps=2000, dt=5e-5, record_every=RECORD_EVERY, chunk_steps=CHUNK_STEPS)
+        assert np.max(np.abs(np.asarray(r.final_state.theta)[:2] - np.pi / 2)) < 1e-9
         finals[ablation] = float(r.series["kinetic_energy"][-1])
     assert finals["radial-to-tangential"] > finals["none"] * 1.01
     for ablation in ("frame-difference", "coordinate-normal", "coordinate-normal-transported", "no-connection"):

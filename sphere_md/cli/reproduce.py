@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import os
 
+from sphere_md.studies import plan
 from sphere_md.studies.report import report_from_dir
 from sphere_md.studies.reproduce import reproduce
 from sphere_md.validation import InputError
@@ -20,11 +21,12 @@ def add_parser(sub):
                                    "--report DIR re-judges a folder from its files without simulating.")
     p.add_argument("--out", help="output folder (created if missing; continued if it holds this grid's studies)")
     p.add_argument("--quick", action="store_true", help="the quick grid (minutes: what `make reproduce` runs)")
-    p.add_argument("--grid", choices=("quick", "standard", "tiny", "mechanism", "tiny-mechanism"), default=None,
+    p.add_argument("--grid", choices=tuple(plan.GRIDS), default=None,
                    help="choose the grid by name (tiny: seconds, for tests; mechanism: every ablation of "
                         "sphere_md.ablations claim by claim beside the correct model, with its checks, the dt / 2 "
                         "and Gear reruns and the closing verdict, many hours on 2 cores, resumable; "
-                        "tiny-mechanism: its test-size form); overrides --quick")
+                        "mechanism-long: the same at T = 400 for the three ablations whose KE still trended at "
+                        "T = 200; tiny-mechanism: its test-size form); overrides --quick")
     p.add_argument("--report", metavar="DIR", default=None,
                    help="only re-render DIR/REPORT.md and DIR/metrics.json from the tables and checks in DIR")
     p.add_argument("--no-progress", dest="progress", action="store_false", help="no progress messages")

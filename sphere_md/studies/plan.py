@@ -140,13 +140,14 @@ STANDARD = Grid(name="standard", duration=200.0, dt=2e-3, record_every=125, repl
                 ablation_replicas=8, gravity_off_radii=(5.0, 10.0, 20.0), gravity_off_duration=40.0,
                 readings=tuple(READINGS), reading_radii=(5.0, 20.0), reading_ns=(50, 200), reading_replicas=8,
                 reading_duration=100.0, check_duration=40.0)
-TINY = Grid(name="tiny", duration=1.0, dt=2e-3, record_every=25, replicas=2, radii=(5.0, 8.0), n_fixed=12,
-            radius_fixed=6.0, ns=(6, 12), area_fraction=0.02, band_width=2 * 5.0 * math.pi / 4,
+TINY = Grid(name="tiny", duration=1.0, dt=2e-3, record_every=25, replicas=2, radii=(5.0, 7.0), n_fixed=12,
+            radius_fixed=6.0, ns=(6, 12), area_fraction=0.0212, band_width=2 * 5.0 * math.pi / 4,
             ablations=("no-connection",), ablation_replicas=2, gravity_off_radii=(5.0,), gravity_off_duration=1.0,
-            readings=("ours",), reading_radii=(5.0, 8.0), reading_ns=(6, 12), reading_replicas=2,
+            readings=("ours",), reading_radii=(5.0, 7.0), reading_ns=(6, 12), reading_replicas=2,
             reading_duration=1.0, check_duration=1.0)
-# (the tiny grid's readings and gravity-off runs last as long as its main sweeps: members of the same shapes then
-# share one compiled program, four fewer to compile in the tests' end-to-end run)
+# (the tiny grid's readings and gravity-off runs last as long as its main sweeps, and its area fraction gives the
+# area-fraction sweep the N sweep's 6 and 12 disks: members of the same shapes then share one compiled program,
+# five fewer to compile in the tests' end-to-end run)
 # Mechanism: every ablation of sphere_md.ablations beside the correct model, claim by claim, on the paper's two
 # radius protocols and its N sweep (the issue "Find the mistake behind the paper").  6 replicas (the same seeds
 # for every model), T = 200 as in the standard grid (4.5 settling times of its slowest correct member; the
@@ -160,6 +161,12 @@ MECHANISM = Grid(name="mechanism", duration=200.0, dt=2e-3, record_every=125, re
                  reading_radii=(), reading_ns=(), reading_replicas=0, reading_duration=0.0, check_duration=40.0,
                  main_protocols=("latitude", "band_width"), ablation_protocols=("latitude", "band_width"),
                  variant_replicas=2)
+# The horizon study of the three models whose KE still trended (or whose stationarity was undecided) at T = 200
+# (docs/results/mechanism.md): the mechanism grid at twice the horizon, with only those ablations beside the
+# correct model (same seeds, same members, so a T = 200 member is the first half of its T = 400 twin).
+MECHANISM_LONG = dataclasses.replace(
+    MECHANISM, name="mechanism-long", duration=400.0,
+    ablations=("radial-to-tangential", "coordinate-normal", "coordinate-normal-transported"))
 TINY_MECHANISM = Grid(name="tiny-mechanism", duration=1.0, dt=2e-3, record_every=25, replicas=2, radii=(5.0, 8.0),
                       n_fixed=12, radius_fixed=6.0, ns=(6, 12), area_fraction=0.02, band_width=2 * 5.0 * math.pi / 4,
                       ablations=("radial-to-tangential", "norm-kept-projection"), ablation_replicas=2,
@@ -167,14 +174,14 @@ TINY_MECHANISM = Grid(name="tiny-mechanism", duration=1.0, dt=2e-3, record_every
                       reading_ns=(), reading_replicas=0, reading_duration=0.0, check_duration=1.0,
                       main_protocols=("latitude",), ablation_protocols=("latitude",), variant_replicas=2)
 GRIDS = {"quick": QUICK, "standard": STANDARD, "tiny": TINY, "mechanism": MECHANISM,
-         "tiny-mechanism": TINY_MECHANISM}
+         "mechanism-long": MECHANISM_LONG, "tiny-mechanism": TINY_MECHANISM}
 # The studies whose noise floor is measured (dt / 2 float64 reruns), where a grid does not rerun every main and
 # ablation sweep: the quick grid reruns the two sweeps of the paper's own protocols.
 # The mechanism grids measure dt with their own dt / 2 variants (float32, the same members), not with these.
 # The tiny grid (the tests' end-to-end run) reruns one of them: every path of the rerun code (a float64 child
 # process, its noise floor in the report), at the cost of one child (the second cost CI ~20 s for the same code).
 RERUN_STUDIES = {"quick": ("radius_latitude", "number"), "tiny": ("radius_latitude",), "mechanism": (),
-                 "tiny-mechanism": ()}
+                 "mechanism-long": (), "tiny-mechanism": ()}
 
 
 @dataclasses.dataclass(frozen=True)
