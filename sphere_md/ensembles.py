@@ -36,7 +36,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from sphere_md import capacities, records
+from sphere_md import capacities
+from sphere_md.driver import run_chunks
 from sphere_md.initial import (
     MAX_AREA_FRACTION,
     area_fraction,
@@ -47,18 +48,16 @@ from sphere_md.initial import (
 )
 from sphere_md.integrators import get_integrator
 from sphere_md.params import LEAF_NAMES, Params
+from sphere_md.run_config import DEFAULT_SKIN, RunConfig, run_config_of
 from sphere_md.simulation import (
-    DEFAULT_SKIN,
     FAULTS,
     attach_neighbors,
-    choose_chunk,
     initial_carry,
     observe,
     recorded_series,
     regrow_neighbors,
     resolve_pairs,
     scan_records,
-    until_fits,
     without_neighbors,
 )
 from sphere_md.state import State
@@ -310,40 +309,41 @@ def _mask_faulted(series: dict, fault: np.ndarray, record_steps: np.ndarray) -> 
     return out
 
 
-def simulate_members(params: Params, states: State | None, *, steps: int, dt: float, record_every: int,
-                     integrator: str = "verlet", t0: float = 0.0, trajectory: bool = False, guards: bool = True,
-                     chunk_steps: int = 20000, callback: Callable[[MembersResult], object] | None = None,
-                     carry=None, previous: dict | None = None, dtype=None, shard: bool = True, pairs: str = "auto",
-                     skin: float = DEFAULT_SKIN) -> MembersResult:
+def simulate_members(params: Params, states: State | None, *, steps: int = 10000, dt: float = 1e-3,
+                     record_every: int = 100, integrator: str = "verlet", t0: float = 0.0, trajectory: bool = False,
+                     guards: bool = True, chunk_steps: int = 20000,
+                     callback: Callable[[MembersResult], object] | None = None, carry=None,
+                     previous: dict | None = None, dtype=None, shard: bool = True, pairs: str = "auto",
+                     skin: float = DEFAULT_SKIN, config: RunConfig | None = None) -> MembersResult:
     """Run M members together: ``params`` leaves and ``states`` fields carry a leading member axis.
 
     The engine behind :func:`sweep` (use that for grids).  Chunks, records and times are those of
-    :func:`sphere_md.simulation.simulate`, so member m equals ``simulate(params[m], states[m])`` up to the
-    round-off of a different summation order.  ``callback(partial)`` runs after every chunk but the last,
-    with the exact host ``carry`` for a checkpoint.  To continue, pass that ``carry`` (host arrays, M
-    members), the ``previous`` series (unmasked or masked: masked records are masked again) and ``dtype``;
-    ``states`` is then unused.
+    :func:`sphere_md.simulation.simulate` (the same driver, :func:`sphere_md.driver.run_chunks`), so member m
+    equals ``simulate(params[m], states[m])`` up to the round-off of a different summation order.
+    ``callback(partial)`` runs after every chunk but the last, with the exact host ``carry`` for a checkpoint.
+    To continue, pass that ``carry`` (host arrays, M members), the ``previous`` series (unmasked or masked: masked
+    records are masked again) and ``dtype``; ``states`` is then unused.
     ``pairs``, ``skin``: as for :func:`sphere_md.simulation.simulate` ("auto" decides on the padded N); with the
     neighbor list the capacities are shared by the members, they rebuild together, and an overflow of any
-    member redoes the chunk for all.
+    member redoes the chunk for all.  ``config``: the run options as one :class:`sphere_md.RunConfig`.
     """
-    if steps < 0 or record_every < 1:
-        raise ValueError(f"steps ({steps}) must be >= 0 and record_every ({record_every}) >= 1")
+    config = run_config_of(config, steps=steps, dt=dt, record_every=record_every, integrator=integrator, t0=t0,
+                           trajectory=trajectory, guards=guards, chunk_steps=chunk_steps, pairs=pairs, skin=skin)
+    integrator, trajectory, t0 = config.integrator, config.trajectory, config.t0
     if dtype is None:
         dtype = np.dtype(states.theta.dtype) if states is not None else jnp.zeros(()).dtype
     params = params.astype(dtype)
-    n_records = records.n_records(steps, record_every)
-    all_steps = np.concatenate([[0], records.record_steps(steps, record_every)])
+    all_steps = np.concatenate([[0], config.record_steps])
     sharding, n_devices = member_sharding() if shard else (None, 1)
     n_members = int(np.shape(params.radius)[0])
     n_padded = -(-n_members // n_devices) * n_devices
     dev_params = _to_devices(_pad_members(params, n_padded), sharding)
-    dt_arr, t0_arr = jnp.asarray(dt, dtype), jnp.asarray(t0, dtype)
+    dt_arr, t0_arr = jnp.asarray(config.dt, dtype), jnp.asarray(t0, dtype)
     series_names = recorded_series(params, trajectory)
     # disk slots per member: (M, N) state fields, or the (M, N, ...) leaves of the integrator carry
     leaf = states.theta[0] if carry is None else jax.tree_util.tree_leaves(carry.integrator)[0][0]
     n_slots = int(np.shape(leaf)[0])
-    mode = resolve_pairs(pairs, n_slots, params.spin)
+    mode = resolve_pairs(config.pairs, n_slots, params.spin)
 
     def place(tree):
         return tree if sharding is None else _to_devices(jax.device_get(tree), sharding)
@@ -354,18 +354,18 @@ def simulate_members(params: Params, states: State | None, *, steps: int, dt: fl
         if mode == "neighbor":
             # sized for the densest pile any member can reach (sphere_md.capacities): the sweep compiles once
             nbrs = place(capacities.allocate(_embedded_members(dev_states, dev_params), dev_states, dev_params,
-                                             skin))
+                                             config.skin))
         dev_carry = _initial_members(dev_states, dev_params, integrator, t0_arr, nbrs)
         first = _to_host(_observe_members(dev_carry, dev_params, t0_arr, integrator, trajectory), n_members)
         series = {k: [np.asarray(first[k])[:, None]] for k in series_names}
         series["time"] = [np.array([t0], np.float64)]
     else:
         dev_carry = _to_devices(_pad_members(carry, n_padded), sharding)
-        dev_carry = place(attach_neighbors(dev_carry, dev_params, integrator, mode, skin, batched=True))
+        dev_carry = place(attach_neighbors(dev_carry, dev_params, integrator, mode, config.skin, batched=True))
         series = {k: [np.asarray(previous[k])] for k in series_names}
         series["time"] = [np.asarray(previous["time"], np.float64)]
-    done_records = sum(len(t) for t in series["time"]) - 1
-    chunk = choose_chunk(n_records, max(1, chunk_steps // record_every))
+    chunk = config.chunk_records
+    done = dict(records=sum(len(t) for t in series["time"]) - 1)
 
     def fault_table(c):
         host = _to_host((c.fault, c.fault_step, c.fault_disk), n_members)
@@ -377,25 +377,30 @@ def simulate_members(params: Params, states: State | None, *, steps: int, dt: fl
         joined = _mask_faulted(joined, fault, all_steps[:len(joined["time"])])
         final = _to_host(_final_members(c, dev_params, integrator), n_members)
         host_carry = _to_host(without_neighbors(c), n_members) if with_carry else None
-        return MembersResult(joined, final, host_carry, fault, int(all_steps[done_records]), n_devices)
+        return MembersResult(joined, final, host_carry, fault, int(all_steps[done["records"]]), n_devices)
 
-    options = dict(integrator=integrator, n_records=chunk, record_every=record_every, trajectory=trajectory,
-                   guards=guards)
+    options = dict(integrator=integrator, n_records=chunk, record_every=config.record_every, trajectory=trajectory,
+                   guards=config.guards)
     # traced: every run length shares one program; the last record closes at the last step (sphere_md.records)
-    stop_step = jnp.asarray(steps)
-    while done_records < n_records:
-        # an overflow redoes the chunk, every member, from its start with a larger shared list
-        _, (dev_carry, recorded), _ = until_fits(
-            lambda start: advance_members(start, dev_params, dt_arr, t0_arr, stop_step, **options), dev_carry,
-            lambda start, out: place(regrow_neighbors(start, out[0], dev_params, integrator, batched=True)))
+    stop_step = jnp.asarray(config.steps)
+
+    def keep(_, c, recorded, first_record):
         recorded = _to_host(recorded, n_members)
-        steps_of_records = all_steps[done_records + 1:done_records + 1 + chunk]
+        steps_of_records = all_steps[first_record + 1:first_record + 1 + chunk]
         for k in series_names:
             series[k].append(np.asarray(recorded[k]))
-        series["time"].append(t0 + steps_of_records * dt)
-        done_records += chunk
-        if np.all(fault_table(dev_carry)[:, 0] > 0):
-            break
-        if callback is not None and done_records < n_records:
-            callback(result(dev_carry, True))
+        series["time"].append(t0 + steps_of_records * config.dt)
+        done["records"] = first_record + chunk
+        return not np.all(fault_table(c)[:, 0] > 0)
+
+    def checkpoint(c, _):
+        if callback is not None:
+            callback(result(c, True))
+
+    # an overflow redoes the chunk, every member, from its start with a larger shared list
+    dev_carry, _ = run_chunks(
+        config, dev_carry, done["records"],
+        lambda start: advance_members(start, dev_params, dt_arr, t0_arr, stop_step, **options),
+        lambda start, out: place(regrow_neighbors(start, out[0], dev_params, integrator, batched=True)),
+        keep, checkpoint)
     return result(dev_carry, False)

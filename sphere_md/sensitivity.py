@@ -92,7 +92,8 @@ from sphere_md.initial import bidisperse_diameters_for, random_state
 from sphere_md.io import attr_value, library_versions, params_attrs
 from sphere_md.observables import kinetic_energy
 from sphere_md.params import LEAF_NAMES, PAIR_BACKWARDS, Params
-from sphere_md.simulation import DEFAULT_SKIN, FAULTS, initial_carry, resolve_pairs, scan_records, until_fits
+from sphere_md.run_config import DEFAULT_SKIN, RunConfig, run_config_of
+from sphere_md.simulation import FAULTS, initial_carry, resolve_pairs, scan_records, until_fits
 from sphere_md.state import State
 
 #: Params leaves a derivative may be taken with respect to (every traced leaf).
@@ -378,12 +379,13 @@ class SensitivityResult:
         return ds
 
 
-def sensitivity(params: Params, state_or_states=None, wrt=DEFAULT_WRT, *, steps: int, dt: float = 1e-3,
-                record_every: int = 100, average_from: float = 0.0, integrator: str = "verlet",
+def sensitivity(params: Params, state_or_states=None, wrt=DEFAULT_WRT, *, steps: int | None = None,
+                dt: float = 1e-3, record_every: int = 100, average_from: float = 0.0, integrator: str = "verlet",
                 mode: str = "reverse", window: float | None = None, n: int | None = None, replicas: int = 1,
                 seed: int = 0, speed: float = 1.0, zero_momentum: bool = False, t0: float = 0.0,
                 guards: bool = True, remat: bool = True, dtype=None, pairs: str = "auto",
-                skin: float = DEFAULT_SKIN, pair_backward: str = "blocked") -> SensitivityResult:
+                skin: float = DEFAULT_SKIN, pair_backward: str = "blocked",
+                config: RunConfig | None = None) -> SensitivityResult:
     """Time-averaged kinetic energy J and its derivatives dJ/dp for p in ``wrt`` (see the module docstring).
 
     ``state_or_states``: a State, a State batched on a leading replica axis, or a list of States; if None,
@@ -401,7 +403,18 @@ def sensitivity(params: Params, state_or_states=None, wrt=DEFAULT_WRT, *, steps:
     ``pair_backward``: how reverse mode differentiates the all-pairs loop (:class:`sphere_md.params.Params`):
     "blocked" (the chunked custom VJP of :mod:`sphere_md.pair_gradient`, ~1.7x less memory) or "autodiff";
     forward mode and the neighbor list always use JAX's own derivative.  The values are the same either way.
+    ``config``: the run options (steps, dt, record_every, integrator, t0, guards, pairs, skin) as one
+    :class:`sphere_md.RunConfig` instead of keywords (the derivative run is one program: no chunks, no
+    trajectory).
     """
+    if config is None and steps is None:
+        raise TypeError("sensitivity needs the number of steps (steps=...) or a RunConfig (config=...)")
+    config = run_config_of(config, **({} if steps is None else dict(steps=steps)), dt=dt, record_every=record_every,
+                           integrator=integrator, t0=t0, guards=guards, pairs=pairs, skin=skin)
+    if config.trajectory:
+        raise ValueError("sensitivity records the kinetic energy only: use a RunConfig with trajectory=False")
+    steps, dt, record_every, integrator = config.steps, config.dt, config.record_every, config.integrator
+    t0, guards, pairs, skin = config.t0, config.guards, config.pairs, config.skin
     if mode not in MODES:
         raise ValueError(f"mode must be one of {', '.join(MODES)}, got {mode!r}")
     if pair_backward not in PAIR_BACKWARDS:

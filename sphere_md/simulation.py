@@ -36,10 +36,19 @@ import numpy as np
 
 from sphere_md import capacities, records
 from sphere_md import neighbors as nl
+from sphere_md.driver import overflowed, run_chunks, until_fits  # noqa: F401  (re-exported)
 from sphere_md.integrators import get_integrator
 from sphere_md.integrators.base import positions_of
 from sphere_md.params import Params
 from sphere_md.rotation import ContactHistory, SpinCarry, remap_history
+from sphere_md.run_config import (  # noqa: F401  (re-exported)
+    AUTO_NEIGHBOR_MIN_N,
+    DEFAULT_SKIN,
+    PAIRS,
+    RunConfig,
+    choose_chunk,
+    run_config_of,
+)
 from sphere_md.run_loop import (  # noqa: F401  (the run loop's names, re-exported)
     BARRIER_COMPILER_OPTIONS,
     CAPACITY_FIELDS,
@@ -63,19 +72,6 @@ from sphere_md.run_loop import (  # noqa: F401  (the run loop's names, re-export
     scan_records,
 )
 from sphere_md.state import State
-
-PAIRS = ("auto", "all", "neighbor")
-
-
-# "auto" uses the neighbor list from this many disk slots on.  Measured on CPU (float32, area fraction 0.6,
-# docs/performance.md): all pairs is faster only below N ~ 16-32, the list 4x faster at 64 and 20x at 256;
-# below 64 either costs well under a millisecond a step, and the tiny systems keep the all-pairs path.
-# (On a GPU the dense all-pairs loop is relatively cheaper; the crossover there is unmeasured.)
-AUTO_NEIGHBOR_MIN_N = 64
-
-
-# Verlet skin of the neighbor list [d]: rebuilds every ~skin / (4 v dt) steps against (1 + skin)^2 more pairs.
-DEFAULT_SKIN = 0.3
 
 
 def checkpoint_template(state: State, params: Params, integrator: str, spring_slots: int = 0,
@@ -184,38 +180,16 @@ def attach_neighbors(carry: SimCarry, params: Params, integrator: str, mode: str
     return _with_list(carry, nbrs, batched)
 
 
-def regrow_neighbors(before: SimCarry, overflowed: SimCarry, params: Params, integrator: str,
+def regrow_neighbors(before: SimCarry, overflowed_carry: SimCarry, params: Params, integrator: str,
                      batched: bool = False) -> SimCarry:
     """The pre-chunk carry ``before`` with a list large enough for what the overflowed chunk met."""
     pos, active, diameter = _positions_jit(before.integrator, params, integrator, batched)
-    return _with_list(before, nl.reallocate(overflowed.neighbors, pos, active, diameter, params), batched)
+    return _with_list(before, nl.reallocate(overflowed_carry.neighbors, pos, active, diameter, params), batched)
 
 
 def without_neighbors(carry: SimCarry) -> SimCarry:
     """The checkpoint form of a carry: the list dropped (it is rebuilt on resume), its capacities kept."""
     return dataclasses.replace(carry, neighbors=None)
-
-
-def overflowed(carry: SimCarry) -> bool:
-    """Whether the carry's neighbor list (any member's) overflowed during the last chunk (host sync)."""
-    return carry.neighbors is not None and bool(np.any(np.asarray(carry.neighbors.overflow)))
-
-
-def until_fits(run, start, regrow, did_overflow=lambda outputs: overflowed(outputs[0])):
-    """Host: ``outputs = run(start)``, redone from ``start = regrow(start, outputs)`` while
-    ``did_overflow(outputs)``: a chunk whose neighbor list overflowed is redone from its beginning with a larger
-    list, so a pair is never dropped.  The one redo loop of the package (run, sweep, sensitivity, benchmarks).
-
-    By default ``outputs`` is ``(carry, recorded)`` of :func:`advance` and the overflow flag is the carry's list's.
-    Returns (the start that fitted, its outputs, how many times the chunk was redone).
-    """
-    outputs = run(start)
-    redone = 0
-    while did_overflow(outputs):
-        start = regrow(start, outputs)
-        redone += 1
-        outputs = run(start)
-    return start, outputs, redone
 
 
 @dataclasses.dataclass
@@ -239,20 +213,11 @@ class SimulationResult:
     neighbor_stats: dict | None = None
 
 
-def choose_chunk(n_records: int, target: int) -> int:
-    """The largest divisor of n_records not above target, so every chunk has one shape (one compilation)."""
-    target = max(1, min(target, n_records))
-    for size in range(target, 0, -1):
-        if n_records % size == 0:
-            return size
-    return 1
-
-
 def simulate(params: Params, state: State, *, steps: int = 10000, dt: float = 1e-3, record_every: int = 100,
              integrator: str = "verlet", t0: float = 0.0, trajectory: bool = False, guards: bool = True,
              chunk_steps: int = 20000, callback: Callable[[SimulationResult], Any] | None = None,
              carry: SimCarry | None = None, previous: dict | None = None, pairs: str = "auto",
-             skin: float = DEFAULT_SKIN) -> SimulationResult:
+             skin: float = DEFAULT_SKIN, config: RunConfig | None = None) -> SimulationResult:
     """Integrate ``state`` for ``steps`` steps of ``dt``, recording every ``record_every`` steps.
 
     Records at t0, after every ``record_every`` steps and at the last step (``steps`` need not be a multiple of
@@ -264,67 +229,72 @@ def simulate(params: Params, state: State, *, steps: int = 10000, dt: float = 1e
     ``params`` and ``state`` should share one float dtype (float32 by default, float64 with jax x64).
     ``pairs``: "all" (the N^2 pair loop), "neighbor" (the O(N) neighbor list with Verlet ``skin`` [d]) or "auto"
     (the faster of the two for this N: the list from AUTO_NEIGHBOR_MIN_N disks on); results agree to round-off.
+    ``config``: the run options (steps .. skin) as one :class:`sphere_md.RunConfig` instead of keywords.
     The choice made is ``result.options["pairs"]``; ``result.neighbor_stats["redone_chunks"]`` counts the
     chunks redone after a neighbor-list overflow, ``["builds"]`` the list's builds (one per chunk and one per
     rebuild) during this call (diagnostics only: not written to files, so a resumed run's file stays equal).
     """
-    if steps < 0 or record_every < 1:
-        raise ValueError(f"steps ({steps}) must be >= 0 and record_every ({record_every}) >= 1")
+    config = run_config_of(config, steps=steps, dt=dt, record_every=record_every, integrator=integrator, t0=t0,
+                           trajectory=trajectory, guards=guards, chunk_steps=chunk_steps, pairs=pairs, skin=skin)
     dtype = state.theta.dtype
     given_params = params
     params = params.astype(dtype)
-    n_records = records.n_records(steps, record_every)
-    mode = resolve_pairs(pairs, int(state.theta.shape[-1]), params.spin)
-    options = dict(steps=steps, dt=dt, record_every=record_every, integrator=integrator, t0=t0, pairs=mode)
+    mode = resolve_pairs(config.pairs, int(state.theta.shape[-1]), params.spin)
+    integrator, record_every, t0 = config.integrator, config.record_every, config.t0
+    options = dict(steps=config.steps, dt=config.dt, record_every=record_every, integrator=integrator, t0=t0,
+                   pairs=mode)
     stats = dict(redone_chunks=0, builds=0)
     if carry is None:
         nbrs = None
         if mode == "neighbor":
             pos, _ = _embedded(state, params)
             # sized for the pile the run can reach (sphere_md.capacities), so that the run loop compiles once
-            nbrs = capacities.allocate(pos, state, params, skin)
+            nbrs = capacities.allocate(pos, state, params, config.skin)
         carry = _initial_carry_jit(state, params, integrator, t0, neighbors=nbrs)
-        first = jax.device_get(_observe_jit(carry, params, jnp.asarray(t0, dtype), integrator, trajectory))
+        first = jax.device_get(_observe_jit(carry, params, jnp.asarray(t0, dtype), integrator, config.trajectory))
         series = {k: [np.asarray(v)[None]] for k, v in first.items()}
         series["time"] = [np.array([t0])]
     else:
         series = {k: [np.asarray(v)] for k, v in previous.items()}
-        carry = attach_neighbors(carry, params, integrator, mode, skin)
-    done_records = records.records_done(int(carry.step), record_every)
-    chunk = choose_chunk(n_records, max(1, chunk_steps // record_every))
-    dt_arr, t0_arr = jnp.asarray(dt, dtype), jnp.asarray(t0, dtype)
+        carry = attach_neighbors(carry, params, integrator, mode, config.skin)
+    dt_arr, t0_arr = jnp.asarray(config.dt, dtype), jnp.asarray(t0, dtype)
     # traced, so that every run length shares one program; the last record closes at this step (sphere_md.records)
-    stop_step = jnp.asarray(steps)
-    all_steps = records.record_steps(steps, record_every)
-    status = "complete"
-    fault = None
-    while done_records < n_records:
-        before, (carry, recorded), redone = until_fits(
-            lambda start: advance(start, params, dt_arr, t0_arr, integrator=integrator, n_records=chunk,
-                                  record_every=record_every, trajectory=trajectory, guards=guards,
-                                  stop_step=stop_step),
-            carry, lambda start, out: regrow_neighbors(start, out[0], params, integrator))
-        stats["redone_chunks"] += redone
+    stop_step = jnp.asarray(config.steps)
+    all_steps = config.record_steps
+    chunk = config.chunk_records
+    outcome = dict(status="complete", fault=None)
+
+    def advance_chunk(start):
+        return advance(start, params, dt_arr, t0_arr, integrator=integrator, n_records=chunk,
+                       record_every=record_every, trajectory=config.trajectory, guards=config.guards,
+                       stop_step=stop_step)
+
+    def keep(before, carry, recorded, first_record):
         recorded = jax.device_get(recorded)
         if carry.neighbors is not None:
             stats["builds"] += int(carry.neighbors.n_builds) - int(before.neighbors.n_builds)
-        steps_of_records = all_steps[done_records:done_records + chunk]
+        steps_of_records = all_steps[first_record:first_record + chunk]
         fault_code = int(carry.fault)
-        keep = chunk
-        if fault_code:
-            keep = int(np.sum(steps_of_records < int(carry.fault_step)))
+        kept = int(np.sum(steps_of_records < int(carry.fault_step))) if fault_code else chunk
         for k, v in recorded.items():
-            series[k].append(np.asarray(v)[:keep])
-        series["time"].append(t0 + steps_of_records[:keep] * dt)
-        done_records += chunk
+            series[k].append(np.asarray(v)[:kept])
+        series["time"].append(t0 + steps_of_records[:kept] * config.dt)
         if fault_code:
             fault = dict(code=fault_code, step=int(carry.fault_step), disk=int(carry.fault_disk),
                          reason=FAULTS[fault_code])
-            status = f"failed: {FAULTS[fault_code]} at step {fault['step']} (disk {fault['disk']})"
-            break
-        if callback is not None and done_records < n_records:
+            outcome.update(fault=fault, status=f"failed: {FAULTS[fault_code]} at step {fault['step']} "
+                                               f"(disk {fault['disk']})")
+        return not fault_code
+
+    def checkpoint(carry, _):
+        if callback is not None:
             callback(_result(series, carry, params, given_params, integrator, "running", options, None, stats))
-    return _result(series, carry, params, given_params, integrator, status, options, fault, stats)
+
+    carry, stats["redone_chunks"] = run_chunks(
+        config, carry, records.records_done(int(carry.step), record_every), advance_chunk,
+        lambda start, out: regrow_neighbors(start, out[0], params, integrator), keep, checkpoint)
+    return _result(series, carry, params, given_params, integrator, outcome["status"], options, outcome["fault"],
+                   stats)
 
 
 def _result(series, carry, params, given_params, integrator, status, options, fault, stats=None) -> SimulationResult:

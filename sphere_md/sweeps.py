@@ -26,7 +26,7 @@ from sphere_md.ensembles import (
 from sphere_md.initial import (
     MAX_AREA_FRACTION,
 )
-from sphere_md.integrators import get_integrator
+from sphere_md.inputs import check_range
 from sphere_md.io import (
     FORMAT_NAME,
     FileFormatError,
@@ -37,6 +37,7 @@ from sphere_md.io import (
     static_params_from_attrs,
 )
 from sphere_md.params import LEAF_NAMES, Params
+from sphere_md.run_config import DEFAULT_SKIN, RunConfig, run_config_of
 from sphere_md.simulation import (
     SERIES,
     TRAJECTORY_SERIES,
@@ -46,10 +47,6 @@ from sphere_md.simulation import (
     spring_slots_of,
 )
 from sphere_md.state import State
-from sphere_md.validation import (
-    check_int,
-    validate_run_options,
-)
 
 
 # ------------------------------------------------------------------------------------------------- datasets
@@ -139,7 +136,7 @@ def sweep(params: Params, radii: Sequence[float], ns: Sequence[int], replicas: i
           trajectory: bool = False, guards: bool = True, chunk_steps: int = 20000, force: bool = False,
           dtype=None, shard: bool = True, callback: Callable[[xr.Dataset], object] | None = None,
           resume: xr.Dataset | None = None, attrs: dict | None = None, pairs: str = "auto",
-          bidisperse=None) -> xr.Dataset:
+          bidisperse=None, config: RunConfig | None = None) -> xr.Dataset:
     """Simulate every (radius, n, replica) member of a grid as one vmapped program; return the Dataset.
 
     params        the model (its radius is replaced per member, and its latitude when ``band_width`` is given)
@@ -166,6 +163,8 @@ def sweep(params: Params, radii: Sequence[float], ns: Sequence[int], replicas: i
     resume        such a partial Dataset (e.g. read back from a file): continue it; all other arguments
                   except callback, shard and attrs are then taken from it (:func:`resume_sweep`)
     attrs         extra file attributes
+    config        the run options (steps, dt, record_every, integrator, t0, trajectory, guards, chunk_steps, pairs,
+                  skin) as one :class:`sphere_md.RunConfig` instead of keywords
 
     Returns the contract.md sweep Dataset: series over (radius, n, replica, time), final per-disk state over
     (radius, n, replica, particle) padded to max(ns), ``active`` over (n, particle), ``member_status``,
@@ -174,21 +173,23 @@ def sweep(params: Params, radii: Sequence[float], ns: Sequence[int], replicas: i
     if resume is not None:
         return resume_sweep(resume, callback=callback, shard=shard, attrs=attrs)
     radii, ns, replicas = _parse_grid(radii, ns, replicas)
-    steps, dt, record_every = validate_run_options(steps, dt, record_every, None, speed)
-    get_integrator(integrator)
-    chunk_steps = check_int("chunk_steps", chunk_steps, 1)
+    config = run_config_of(config, steps=steps, dt=dt, record_every=record_every, integrator=integrator,
+                           trajectory=trajectory, guards=guards, chunk_steps=chunk_steps, pairs=pairs)
+    check_range("speed", speed, 0.0)
+    steps, dt = config.steps, config.dt
     if bidisperse is not None:
         bidisperse = tuple(float(v) for v in bidisperse)
     check_grid(params, radii, ns, dt=dt, band_width=band_width, force=force, bidisperse=bidisperse)
-    mode = resolve_pairs(pairs, max(ns), params.spin)
+    mode = resolve_pairs(config.pairs, max(ns), params.spin)
     dtype = np.dtype(dtype or jnp.zeros(()).dtype)
     batched_params, states = initial_states(params, radii, ns, replicas, seed=seed, speed=speed,
                                             zero_momentum=zero_momentum, band_width=band_width, dtype=dtype,
                                             max_area_fraction=0.9 if force else MAX_AREA_FRACTION,
                                             bidisperse=bidisperse)
-    file_attrs = dict(steps=steps, dt=dt, record_every=record_every, integrator=integrator, t0=0.0, seed=seed,
-                      speed=speed, zero_momentum=int(zero_momentum), trajectory=int(trajectory), guards=int(guards),
-                      checkpoint_every=chunk_steps, force=int(force), x64=int(dtype == np.float64), pairs=mode,
+    file_attrs = dict(steps=steps, dt=dt, record_every=config.record_every, integrator=config.integrator, t0=config.t0,
+                      seed=seed, speed=speed, zero_momentum=int(zero_momentum), trajectory=int(config.trajectory),
+                      guards=int(config.guards), checkpoint_every=config.chunk_steps, force=int(force),
+                      x64=int(dtype == np.float64), pairs=mode, skin=config.skin,
                       bidisperse="none" if bidisperse is None else ":".join(f"{v:.12g}" for v in bidisperse))
     file_attrs.update(attrs or {})
     grid = dict(params=batched_params, radii=radii, ns=ns, replicas=replicas, steps=steps, band_width=band_width)
@@ -202,16 +203,22 @@ def _run_grid(grid, file_attrs, batched_params, states, carry, previous, dtype, 
         if callback is not None:
             callback(members_dataset(partial, attrs=a, checkpoint=True, **grid))
 
-    result = simulate_members(batched_params, states, steps=int(a["steps"]), dt=float(a["dt"]),
-                              record_every=int(a["record_every"]), integrator=str(a["integrator"]),
-                              trajectory=bool(a["trajectory"]), guards=bool(a["guards"]),
-                              chunk_steps=int(a["checkpoint_every"]), callback=on_chunk, carry=carry,
-                              previous=previous, dtype=dtype, shard=shard, pairs=str(a.get("pairs", "all")))
+    result = simulate_members(batched_params, states, config=run_config_of_attrs(a), callback=on_chunk, carry=carry,
+                              previous=previous, dtype=dtype, shard=shard)
     return members_dataset(result, attrs=a, **grid)
 
 
 _SWEEP_RUN_ATTRS = ("steps", "dt", "record_every", "integrator", "t0", "seed", "speed", "zero_momentum", "trajectory",
                     "guards", "checkpoint_every", "force", "x64", "pairs")
+
+
+def run_config_of_attrs(a: dict) -> RunConfig:
+    """The RunConfig a sweep file's attributes name (an older file without ``pairs`` ran all pairs, one without
+    ``skin`` the default skin)."""
+    return RunConfig(steps=int(a["steps"]), dt=float(a["dt"]), record_every=int(a["record_every"]),
+                     integrator=str(a["integrator"]), t0=float(a.get("t0", 0.0)), trajectory=bool(int(a["trajectory"])),
+                     guards=bool(int(a["guards"])), chunk_steps=int(a["checkpoint_every"]),
+                     pairs=str(a.get("pairs", "all")), skin=float(a.get("skin", DEFAULT_SKIN)))
 
 
 def sweep_config(ds: xr.Dataset) -> dict:

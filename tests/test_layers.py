@@ -28,7 +28,7 @@ LAYERS = [
     # 6 integrators
     {"integrators", "integrators.base", "integrators.gear", "integrators.verlet"},
     # 7 the run driver
-    {"run_loop", "simulation", "checkpoint"},
+    {"run_config", "driver", "run_loop", "simulation", "checkpoint"},
     # 8 ensembles, sensitivity, trajectories, analysis
     {"ensembles", "sweeps", "sensitivity", "calibration", "trajectory", "analysis", "analysis.geometry",
      "analysis.dynamics", "analysis.structure", "analysis.files"},

@@ -1,0 +1,139 @@
+"""How a run is stepped and recorded, as one small frozen object validated once (diffrax's config objects).
+
+    config = RunConfig(steps=20000, dt=1e-3, record_every=100)       # validated here, nowhere else
+    sm.simulate(params, state, config=config)                        # = sm.simulate(params, state, steps=..., ...)
+    sm.sweep(params, radii, ns, replicas, config=config)
+
+A :class:`RunConfig` holds the options every driver shares: the number of steps and their length, the record
+interval, the integrator, the start time, whether the trajectory is kept, the run-time guards, the chunk length
+(progress, checkpoints) and the contact pair source with its Verlet skin.  It derives the record and chunk counts
+(:attr:`RunConfig.n_records`, :attr:`RunConfig.chunk_records`) that :func:`sphere_md.driver.run_chunks` and the
+compiled run loop use, so they are computed in one place.  The drivers also take the options as keywords (the
+README's form); :func:`run_config_of` turns either into one RunConfig.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from sphere_md import records
+from sphere_md.inputs import InputError, check_int, check_range
+from sphere_md.integrators import available as available_integrators
+
+PAIRS = ("auto", "all", "neighbor")
+
+# "auto" uses the neighbor list from this many disk slots on.  Measured on CPU (float32, area fraction 0.6,
+# docs/performance.md): all pairs is faster only below N ~ 16-32, the list 4x faster at 64 and 20x at 256;
+# below 64 either costs well under a millisecond a step, and the tiny systems keep the all-pairs path.
+# (On a GPU the dense all-pairs loop is relatively cheaper; the crossover there is unmeasured.)
+AUTO_NEIGHBOR_MIN_N = 64
+
+# Verlet skin of the neighbor list [d]: rebuilds every ~skin / (4 v dt) steps against (1 + skin)^2 more pairs.
+DEFAULT_SKIN = 0.3
+
+
+def choose_chunk(n_records: int, target: int) -> int:
+    """The largest divisor of n_records not above target, so every chunk has one shape (one compilation)."""
+    target = max(1, min(target, n_records))
+    for size in range(target, 0, -1):
+        if n_records % size == 0:
+            return size
+    return 1
+
+
+@dataclasses.dataclass(frozen=True)
+class RunConfig:
+    """The run options of :func:`sphere_md.simulate`, :func:`sphere_md.sweep` and :func:`sphere_md.sensitivity`.
+
+    steps         steps to take (>= 0; 0 records the start alone)
+    dt            the step [sqrt(d / g)], > 0
+    record_every  steps between records (>= 1; the last record closes a shorter interval when ``steps`` is not a
+                  multiple of it: sphere_md.records)
+    integrator    "verlet", "gear", ... (``sphere-md info``'s list; sphere_md.integrators)
+    t0            the time of the first record [sqrt(d / g)]
+    trajectory    record every disk's position and velocity at each record
+    guards        the run-time guards (non-finite values, deep overlaps, a disk leaving the band, a too-fast disk)
+    chunk_steps   steps per compiled chunk (about: a chunk is a whole number of records that divides the run), the
+                  unit of progress reports and checkpoints (>= 1)
+    pairs         "all" (the N^2 pair loop), "neighbor" (the O(N) Verlet list) or "auto" (the list from
+                  AUTO_NEIGHBOR_MIN_N disk slots on, and always with spin)
+    skin          the list's Verlet skin [d], > 0
+
+    Every value is checked when the object is made (:class:`sphere_md.InputError`, a ValueError, naming the value
+    and its allowed range), so a driver given a RunConfig never re-validates it.
+    """
+
+    steps: int = 10000
+    dt: float = 1e-3
+    record_every: int = 100
+    integrator: str = "verlet"
+    t0: float = 0.0
+    trajectory: bool = False
+    guards: bool = True
+    chunk_steps: int = 20000
+    pairs: str = "auto"
+    skin: float = DEFAULT_SKIN
+
+    def __post_init__(self):
+        # plain Python values (so the object is hashable and its fields go into files and static arguments as
+        # they are), each checked once with one sentence naming the value and its range (InputError, a ValueError)
+        values = dict(steps=check_int("steps", self.steps, 0), record_every=check_int("record_every", self.record_every, 1),
+                      chunk_steps=check_int("chunk_steps", self.chunk_steps, 1),
+                      dt=check_range("dt", self.dt, 0.0, None, low_open=True),
+                      skin=check_range("skin", self.skin, 0.0, None, low_open=True), t0=check_range("t0", self.t0),
+                      trajectory=bool(self.trajectory), guards=bool(self.guards))
+        if self.integrator not in available_integrators():
+            raise InputError(f"integrator must be one of {', '.join(available_integrators())}, "
+                             f"got {self.integrator!r}")
+        if self.pairs not in PAIRS:
+            raise InputError(f"pairs must be one of {', '.join(PAIRS)}, got {self.pairs!r}")
+        for name, value in values.items():
+            object.__setattr__(self, name, value)
+
+    def replace(self, **changes) -> RunConfig:
+        return dataclasses.replace(self, **changes)
+
+    @property
+    def n_records(self) -> int:
+        """Records after the start: one per ``record_every`` steps and one at the last step (sphere_md.records)."""
+        return records.n_records(self.steps, self.record_every)
+
+    @property
+    def chunk_records(self) -> int:
+        """Records per compiled chunk: the largest divisor of :attr:`n_records` within ``chunk_steps``."""
+        return choose_chunk(self.n_records, max(1, self.chunk_steps // self.record_every))
+
+    @property
+    def record_steps(self) -> np.ndarray:
+        """The step of each record after the start, (n_records,) int."""
+        return records.record_steps(self.steps, self.record_every)
+
+
+RUN_OPTIONS = tuple(f.name for f in dataclasses.fields(RunConfig))
+_DEFAULTS = RunConfig()
+
+
+def run_config_of(config: RunConfig | None, **options) -> RunConfig:
+    """``config``, or a RunConfig from the keywords ``options`` (the drivers' keyword form).
+
+    The two forms do not mix: with ``config`` given, every keyword must keep its default (TypeError otherwise), so
+    that no option given by keyword is silently overridden.
+    """
+    unknown = set(options) - set(RUN_OPTIONS)
+    if unknown:
+        raise TypeError(f"unknown run options {', '.join(sorted(unknown))}; RunConfig has {', '.join(RUN_OPTIONS)}")
+    if config is None:
+        return RunConfig(**options)
+    if not isinstance(config, RunConfig):
+        raise TypeError(f"config must be a sphere_md.RunConfig, got {type(config).__name__}")
+    changed = [k for k, v in options.items() if not _same(v, getattr(_DEFAULTS, k))]
+    if changed:
+        raise TypeError(f"pass the run options either in config or as keywords, not both (got {', '.join(changed)} "
+                        "beside config)")
+    return config
+
+
+def _same(a, b) -> bool:
+    return a is b or (type(a) is type(b) and a == b)
