@@ -42,8 +42,7 @@ import numpy as np  # noqa: E402
 
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent.parent))
 
-from sphere_md.params import Params  # noqa: E402
-from sphere_md.sensitivity import (  # noqa: E402
+from sphere_md.objectives import (  # noqa: E402
     _objective_batch,
     _prepare,
     _until_fits,
@@ -52,6 +51,7 @@ from sphere_md.sensitivity import (  # noqa: E402
     neighbor_list_for,
     record_times,
 )
+from sphere_md.params import Params  # noqa: E402
 
 
 def total_bytes(compiled) -> dict:

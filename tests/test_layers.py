@@ -15,14 +15,14 @@ LAYERS = [
     # 0 foundations: pytrees, kernels, single-value checks, the cache, analysis of bare point sets
     {"_pytree", "_version", "backend", "inputs", "compile_cache", "defects", "records", "plots", "contact_laws"},
     # 1 the geometry
-    {"surfaces", "surfaces.base", "surfaces.sphere", "surfaces.strip", "surfaces.full_sphere"},
+    {"surfaces", "surfaces.base", "surfaces.sphere_geometry", "surfaces.sphere", "surfaces.strip", "surfaces.full_sphere"},
     # 2 model data and files
     {"params", "state", "space", "io"},
     # 3 laws, walls, observables, placement, the model's validation
     {"rotation", "ablations", "laws", "boundaries", "observables", "energy", "initial", "validation"},
     # 4 pair loops and their lists
     {"pair_loops", "neighbors", "neighbors.constants", "neighbors.compaction", "neighbors.cells", "neighbors.tables",
-     "neighbors.verlet_list", "neighbors.pair_loop", "pair_gradient", "capacities"},
+     "neighbors.verlet_list", "neighbors.allocation", "neighbors.pair_loop", "pair_gradient", "capacities"},
     # 5 the force model
     {"forces"},
     # 6 integrators
@@ -30,8 +30,8 @@ LAYERS = [
     # 7 the run driver
     {"run_config", "driver", "run_loop", "simulation", "checkpoint"},
     # 8 ensembles, sensitivity, trajectories, analysis
-    {"ensembles", "sweeps", "sensitivity", "calibration", "trajectory", "analysis", "analysis.geometry",
-     "analysis.dynamics", "analysis.structure", "analysis.files"},
+    {"member_states", "ensembles", "sweeps", "objectives", "sensitivity", "calibration", "trajectory", "analysis",
+     "analysis.geometry", "analysis.dynamics", "analysis.structure", "analysis.files"},
     # 9 the studies behind sphere-md reproduce
     {"studies", "studies.statistics", "studies.plan", "studies.judge", "studies.claims", "studies.specs",
      "studies.mechanism_verdict", "studies.collision", "studies.mechanism", "studies.checks",

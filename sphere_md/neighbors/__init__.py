@@ -89,6 +89,18 @@ recording share one force evaluation.
 
 from __future__ import annotations
 
+from sphere_md.neighbors.allocation import (  # noqa: F401
+    _contact_count,
+    _ensemble_params,
+    _fresh,
+    _max_count,
+    _max_occupancy,
+    _maybe_vmap,
+    _wall_count,
+    allocate,
+    capacity_of,
+    reallocate,
+)
 from sphere_md.neighbors.cells import (  # noqa: F401
     _candidates,
     _cell_coordinates,
@@ -127,20 +139,10 @@ from sphere_md.neighbors.verlet_list import (  # noqa: F401
     NeighborList,
     _aligned,
     _build,
-    _contact_count,
-    _ensemble_params,
-    _fresh,
-    _max_count,
-    _max_occupancy,
-    _maybe_vmap,
-    _wall_count,
-    allocate,
-    capacity_of,
     check_step,
     half_list,
     needs_contact_rebuild,
     needs_rebuild,
-    reallocate,
     rebuild,
     rebuild_contacts,
     update,
