@@ -81,7 +81,9 @@ def test_neighbor_list_gives_the_all_pairs_derivative_and_regrows_after_an_overf
     reallocate = neighbors.reallocate
     monkeypatch.setattr(sensitivity_module, "neighbor_list_for", starved)
     monkeypatch.setattr(neighbors, "reallocate", lambda *a, **k: regrown.append(1) or reallocate(*a, **k))
-    listed = sensitivity(params, states, WRT_ALL, mode="reverse", pairs="neighbor", skin=1e-3, **RUN)
+    # forward mode (reverse mode through the list is tests/test_sensitivity_spin.py's: spin runs on the list), at a
+    # third of reverse mode's compilation; forward and reverse agree to 1e-10 (test_forward_mode_matches_reverse_mode)
+    listed = sensitivity(params, states, WRT_ALL, mode="forward", pairs="neighbor", skin=1e-3, **RUN)
     assert listed.status == "complete" and listed.options["pairs"] == "neighbor"
     assert len(regrown) >= 1                                          # regrown after the overflow
     assert listed.objective == pytest.approx(reverse.objective, rel=1e-12)
