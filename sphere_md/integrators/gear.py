@@ -37,8 +37,7 @@ min(order of the scheme, 2) on smooth dissipative motion.  With contacts the das
 which bounds any multistep method; measured (tests/test_integrators.py, N = 50, R = 10, paper defaults,
 dt = 1e-3 .. 2.5e-4, T = 2) the audit residual still falls with slope 2.40 (Verlet: 1.99) and is 5-10x smaller
 than Verlet's (1.4e-3 vs 7.8e-3 at dt = 1e-3); at dt = 5e-4 over T = 5 it is 1.1e-2 against 8.4e-2 for Verlet.
-On smooth conservative motion W = 0 and the audit has the scheme's order (measured 4.09).  The c_0 = 19/120
-variant gave the same figures within a few per cent on these tests (measured by the earlier author, not re-run).
+On smooth conservative motion W = 0 and the audit has the scheme's order (measured 4.09).
 
 ``ablation="no-connection"`` drops the Christoffel terms (theta'' = F_theta/(m R), phi'' = F_phi/(m R sin theta))
 while the kinetic energy is still m (R^2 theta'^2 + R^2 sin^2(theta) phi'^2) / 2: the classic mistake of

@@ -18,9 +18,8 @@ REBUILD_FRACTION = VALID_FRACTION * (1.0 - 1e-2)
 
 # The contact list's skin, as a fraction of the list's skin, and the distance from the list's build beyond which
 # a contact build rebuilds the whole list first, (1 - CONTACT_FRACTION) / 2 = 11/24 of the skin: then every pair
-# the contact list looks for is in the list (module docstring).  At N = 16 000 in the benchmark (in-process A/B of
-# its chunks): 1/4 -> 1/8 -> 1/12 of the skin took 22 656 -> 18 176 -> 15 808 law slots, 145 -> 283 -> ~400
-# contact builds (~0.7 ms each) per 2480 steps, and each step 3-5 % and then 1-4 % less; 1/16 was slower.
+# the contact list looks for is in the list (module docstring).  1/12: the fastest of 1/4, 1/8, 1/12 and 1/16 at
+# N = 16 000 (fewer law slots against more contact builds; docs/results/performance.md, "Tuning").
 CONTACT_FRACTION = 1 / 12
 
 
@@ -28,14 +27,13 @@ CONTACT_BUILD_FRACTION = 0.5 * (1.0 - CONTACT_FRACTION)
 
 
 # Measured capacities (pair and contact slots) are rounded up to a multiple of this: XLA's CPU loops over an odd
-# number of slots ran 1.5x slower (2.21 against 1.43 ms a step at N = 16 000 with 25 623 against 25 624 slots).
+# number of slots run 1.5x slower (docs/results/performance.md, "Tuning").
 SLOT_ALIGNMENT = 64
 
 
 # The contact list's capacity: the count found times this plus this fraction of N (module docstring of allocate).
-# Every slot costs the law's full price, so the margin is kept small: 26 176 -> 22 400 slots (count 20 175) made
-# the run loop 0.15 ms a step faster at N = 16 000; a count that grows past it is an overflow, redone with 1.25^2
-# times the count seen (reallocate).
+# Every slot costs the law's full price, so the margin is kept small (docs/results/performance.md, "Tuning"); a
+# count that grows past it is an overflow, redone with 1.25^2 times the count seen (reallocate).
 CONTACT_MULTIPLIER = 1.1
 
 
