@@ -11,7 +11,8 @@ Placement (numpy, host side: it runs once per run, not in the hot loop):
      missed) with the largest diameter as the cutoff, kept as a Verlet list with a skin of 0.3 max(d_i).
 This is a uniform random draw followed by a soft-core relaxation (the large-scale uniformity of the draw is
 kept); it reaches area fractions up to MAX_AREA_FRACTION (0.82) in seconds for N = 10^4 (6 s of CPU time at
-0.8 on the sphere, 3 s on the strip, measured in docs/results/core.md).  The area fraction is sum_i pi d_i^2 / 4 over the band's area.
+0.8 on the sphere, 3 s on the strip, measured in docs/results/core.md).  The area fraction is sum_i pi d_i^2 / 4
+over the band's area.
 
 Polydispersity: ``diameter`` may be one number (all disks alike, the paper's model) or one diameter per disk
 [d]; :func:`bidisperse_diameters` draws a two-size mixture.  The mass defaults to m_i = d_i^2 [m] (the same

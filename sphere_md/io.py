@@ -16,25 +16,13 @@ from importlib import metadata
 import numpy as np
 import xarray as xr
 
+from sphere_md import series as series_table
 from sphere_md._version import __version__
 from sphere_md.params import Params
 from sphere_md.state import State, make_state
 
 FORMAT_NAME = "sphere_md"
-SERIES_ATTRS = {
-    "kinetic_energy": ("m g d", "sum of m v^2 / 2 over the disks (translation)"),
-    "potential_energy": ("m g d", "gravity + elastic contact + elastic wall energy"),
-    "total_energy": ("m g d", "kinetic + potential"),
-    "dissipated_energy": ("m g d", "work removed by all dissipative forces since t = 0"),
-    "injected_energy": ("m g d", "work done by the driven wall and energy put in by an ablation since t = 0"),
-    "ablation_energy": ("m g d", "the ablation's part of injected_energy: its extra force work and the KE of its "
-                        "velocity rewrites (sphere_md.ablations)"),
-    "n_contacts": ("1", "number of disk-disk contacts"),
-    "angular_momentum_z": ("m d sqrt(g d)", "L_z = sum m (x v)_z (on the strip: P_x)"),
-    "kinetic_energy_rotation": ("m g d", "L_z^2 / (2 sum m rho^2): KE of the rigid rotation about z"),
-    "max_pair_dissipative_power": ("m g sqrt(g d)", "max over pairs of the power of the pair's dissipative "
-                                   "forces at the record (> 0: a law that is not purely dissipative)"),
-}
+SERIES_ATTRS = series_table.labels()      # {file variable: (units, long name)} of every recorded series
 
 
 def library_versions() -> dict:
@@ -112,8 +100,6 @@ def label_variables(ds: xr.Dataset) -> None:
         ds[name].attrs["units"] = units
     if "omega" in ds:
         ds["omega"].attrs.update(units="sqrt(g / d)", long_name="disk spin about the normal")
-    if "kinetic_energy_spin" in ds:
-        ds["kinetic_energy_spin"].attrs.update(units="m g d", long_name="spin kinetic energy sum I omega^2 / 2")
     ds.time.attrs["units"] = "sqrt(d / g)"
 
 
@@ -127,13 +113,9 @@ def to_xarray(result, attrs: dict | None = None) -> xr.Dataset:
     """
     series = result.series
     data = {}
-    for name in ("kinetic_energy", "potential_energy", "total_energy", "dissipated_energy", "n_contacts",
-                 "angular_momentum_z", "kinetic_energy_rotation", "injected_energy", "ablation_energy"):
-        data[name] = ("time", np.asarray(series[name]))
-    if "max_pair_power" in series:
-        data["max_pair_dissipative_power"] = ("time", np.asarray(series["max_pair_power"]))
-    if "kinetic_energy_spin" in series:   # --spin: sum I omega^2 / 2 (total_energy includes it)
-        data["kinetic_energy_spin"] = ("time", np.asarray(series["kinetic_energy_spin"]))
+    for s in (*series_table.ALWAYS, series_table.PAIR_POWER, series_table.SPIN):
+        if s.name in series:     # spin's KE with --spin only (total_energy includes it)
+            data[s.variable] = ("time", np.asarray(series[s.name]))
     for name, dims in result.params.surface.extra_series.items():
         data[name] = (("time",) + dims, np.asarray(series[name]))
     state = result.final_state
@@ -142,12 +124,9 @@ def to_xarray(result, attrs: dict | None = None) -> xr.Dataset:
     data["active"] = ("particle", np.asarray(state.active).astype(np.int8))
     if getattr(state, "omega", None) is not None:
         data["omega"] = ("particle", np.asarray(state.omega))
-    if "trajectory_theta" in series:
-        data["trajectory_theta"] = (("time", "particle"), np.asarray(series["trajectory_theta"]))
-        data["trajectory_phi"] = (("time", "particle"), np.asarray(series["trajectory_phi"]))
-        for name in ("trajectory_v_theta", "trajectory_v_phi"):
-            if name in series:
-                data[name] = (("time", "particle"), np.asarray(series[name]))
+    for s in series_table.TRAJECTORY:
+        if s.name in series:
+            data[s.variable] = (("time", "particle"), np.asarray(series[s.name]))
     ds = xr.Dataset(data, coords={"time": np.asarray(series["time"], dtype=np.float64)})
     label_variables(ds)
     out = {"format": FORMAT_NAME, **params_attrs(result.params), **library_versions()}

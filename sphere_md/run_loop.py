@@ -18,6 +18,7 @@ import jax.numpy as jnp
 
 from sphere_md import neighbors as nl
 from sphere_md import rotation
+from sphere_md import series as series_table
 from sphere_md._pytree import dataclass
 from sphere_md.forces import deepest_contact, interactions, outside_band
 from sphere_md.integrators import get_integrator
@@ -26,18 +27,18 @@ from sphere_md.observables import angular_momentum_z, kinetic_energy, kinetic_en
 from sphere_md.params import Params
 from sphere_md.state import State
 
-SERIES = ("kinetic_energy", "potential_energy", "total_energy", "dissipated_energy", "n_contacts",
-          "angular_momentum_z", "kinetic_energy_rotation", "injected_energy", "ablation_energy")
+# The record keys, from the one table of recorded series (sphere_md.series: units, long names, file variables).
+SERIES = tuple(s.name for s in series_table.ALWAYS)
 
 
 # Per-disk series recorded with ``trajectory=True``: positions and velocities (time, particle).
-TRAJECTORY_SERIES = ("trajectory_theta", "trajectory_phi", "trajectory_v_theta", "trajectory_v_phi")
+TRAJECTORY_SERIES = tuple(s.name for s in series_table.TRAJECTORY)
 
 
 def recorded_series(params: Params, trajectory: bool) -> list[str]:
     """The names of a run's records, in order: SERIES, the pair-power monitor, the spin's KE with spin, the
     surface's own (:attr:`sphere_md.surfaces.base.Surface.extra_series`), the trajectory when kept."""
-    return (list(SERIES) + ["max_pair_power"] + (["kinetic_energy_spin"] if params.spin else [])
+    return (list(SERIES) + [series_table.PAIR_POWER.name] + ([series_table.SPIN.name] if params.spin else [])
             + list(params.surface.extra_series) + (list(TRAJECTORY_SERIES) if trajectory else []))
 
 

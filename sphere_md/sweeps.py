@@ -14,6 +14,7 @@ import numpy as np
 import xarray as xr
 
 from sphere_md import checkpoint as ckpt
+from sphere_md import series as series_table
 from sphere_md.ensembles import (
     _STATE_FIELDS,
     MEMBER_DIMS,
@@ -67,9 +68,9 @@ def members_dataset(result: MembersResult, *, params: Params, radii, ns, replica
     data = {}
     for name in SERIES:
         data[name] = (MEMBER_DIMS + ("time",), _member_reshape(series[name], grid))
-    data["max_pair_dissipative_power"] = (MEMBER_DIMS + ("time",), _member_reshape(series["max_pair_power"], grid))
-    if "kinetic_energy_spin" in series:   # spin: sum I omega^2 / 2 (total_energy includes it)
-        data["kinetic_energy_spin"] = (MEMBER_DIMS + ("time",), _member_reshape(series["kinetic_energy_spin"], grid))
+    for s in (series_table.PAIR_POWER, series_table.SPIN):
+        if s.name in series:     # spin's KE with spin only (total_energy includes it)
+            data[s.variable] = (MEMBER_DIMS + ("time",), _member_reshape(series[s.name], grid))
     for name, dims in params.surface.extra_series.items():
         data[name] = (MEMBER_DIMS + ("time",) + dims, _member_reshape(series[name], grid))
     if "trajectory_theta" in series:
@@ -264,7 +265,7 @@ def resume_sweep(ds: xr.Dataset, *, callback=None, shard: bool = True, attrs: di
     previous = {"time": ds.time.values}
     names = recorded_series(static, bool(int(a["trajectory"])))
     for name in names:
-        var = "max_pair_dissipative_power" if name == "max_pair_power" else name
+        var = series_table.variable_of(name)
         if var == "ablation_energy" and var not in ds and str(a.get("ablation", "none")) == "none":
             previous[name] = np.zeros((n_members,) + ds.time.shape, ds["kinetic_energy"].dtype)  # an older file
             continue

@@ -17,6 +17,7 @@ import sys
 import time
 
 from sphere_md import checkpoint as ckpt
+from sphere_md import series as series_table
 from sphere_md._version import __version__
 from sphere_md.cli.options import (
     MODEL_DEFAULTS,
@@ -313,7 +314,7 @@ def _resumed_run(args):
     names = recorded_series(static, bool(int(a["trajectory"])))
     previous = {"time": ds.time.values}
     for name in names:
-        var = "max_pair_dissipative_power" if name == "max_pair_power" else name
+        var = series_table.variable_of(name)
         if var == "ablation_energy" and var not in ds and str(a.get("ablation", "none")) == "none":
             previous[name] = np.zeros(ds.time.shape, ds["kinetic_energy"].dtype)   # a file from before it existed
             continue
