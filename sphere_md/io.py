@@ -18,7 +18,7 @@ import xarray as xr
 
 from sphere_md import series as series_table
 from sphere_md._version import __version__
-from sphere_md.params import Params
+from sphere_md.params import LEAF_NAMES, Params
 from sphere_md.state import State, make_state
 
 FORMAT_NAME = "sphere_md"
@@ -57,6 +57,24 @@ def static_params_from_attrs(attrs) -> Params:
     return Params(surface_name=surface, clamp_normal=bool(int(attrs.get("clamp_normal", 0))),
                   contact_law=str(attrs.get("contact_law", "linear")), ablation=str(attrs.get("ablation", "none")),
                   spin=bool(int(attrs.get("spin", 0))))
+
+
+def params_from_attrs(attrs) -> Params:
+    """The Params a file's attributes describe, the inverse of :func:`params_attrs`: the static choices
+    (:func:`static_params_from_attrs`) and every leaf (latitude in degrees, "none" without parallels); a leaf the
+    file lacks (an older version's) keeps its default.  The one reading of a file's model for resume, analysis and
+    export (a sweep member's radius and latitude are variables: pass them in ``attrs``)."""
+    defaults = Params()
+    leaves = {}
+    for name in LEAF_NAMES:
+        value = attrs.get(name)
+        if value is None:
+            leaves[name] = getattr(defaults, name)
+        elif name == "latitude":
+            leaves[name] = latitude_of_attrs({"latitude": value}, defaults.latitude)
+        else:
+            leaves[name] = float(value)
+    return static_params_from_attrs(attrs).replace(**leaves)
 
 
 def latitude_of_attrs(attrs, default: float = math.radians(45.0)) -> float:

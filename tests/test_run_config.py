@@ -102,3 +102,21 @@ def test_the_driver_redoes_an_overflowed_chunk_keeps_every_chunk_and_stops_on_re
                                lambda carry, done: checkpoints.append(done))
     assert redone == 1 and calls == [0, 2, 4, 4, 6]
     assert kept == [(0, 0), (2, 2), (4, 4), (6, 6)] and checkpoints == [2, 4, 6] and final.done == 8
+
+
+@pytest.mark.parametrize("params", [sm.Params(radius=7.0, latitude=0.3, k_n=1500.0, ablation="coordinate-normal"),
+                                    sm.Params(radius=4.0, flat=True, gamma_s=3.0, spin=True, k_t=200.0),
+                                    sm.Params(radius=6.0, surface_name="sphere-full", gravity=0.0)])
+def test_params_from_attrs_inverts_params_attrs(params):
+    """io.params_from_attrs, the one reading of a file's model, gives back the Params params_attrs wrote (the
+    latitude through degrees, to round-off; "none" on the whole sphere keeps the default)."""
+    from sphere_md.io import params_attrs, params_from_attrs
+
+    back = params_from_attrs(params_attrs(params))
+    assert back.surface_name == params.surface_name and back.ablation == params.ablation
+    assert back.spin == params.spin and back.contact_law == params.contact_law
+    for name in sm.params.LEAF_NAMES:
+        if name == "latitude" and not params.surface.walls:
+            assert back.latitude == sm.Params().latitude
+            continue
+        assert float(getattr(back, name)) == pytest.approx(float(getattr(params, name)), rel=1e-12), name

@@ -12,7 +12,7 @@ import xarray as xr
 from sphere_md.analysis.dynamics import contact_stress, coordination, granular_temperature
 from sphere_md.analysis.geometry import _da
 from sphere_md.analysis.structure import bond_order, defects, pair_correlation
-from sphere_md.io import latitude_of_attrs, open_sphere_md, static_params_from_attrs
+from sphere_md.io import open_sphere_md, params_from_attrs
 from sphere_md.params import LEAF_NAMES, Params
 from sphere_md.state import State, make_state
 
@@ -34,17 +34,7 @@ def _value(ds: xr.Dataset, name, default=None):
 def params_from_dataset(ds_or_path) -> Params:
     """The Params of a run file (or of one sweep member selected with ``.isel``): options from its attributes."""
     ds = _dataset(ds_or_path)
-    defaults = Params()
-    leaves = {}
-    for name in LEAF_NAMES:
-        value = _value(ds, name)
-        if value is None:
-            leaves[name] = getattr(defaults, name)
-        elif name == "latitude":
-            leaves[name] = latitude_of_attrs({"latitude": value}, defaults.latitude)
-        else:
-            leaves[name] = float(value)
-    return static_params_from_attrs(ds.attrs).replace(**leaves)
+    return params_from_attrs({**ds.attrs, **{name: _value(ds, name) for name in LEAF_NAMES}})
 
 
 def state_from_dataset(ds_or_path, record: int | None = None) -> State:
