@@ -219,7 +219,7 @@ def simulate_members(params: Params, states: State | None, *, steps: int = 10000
     """
     config = run_config_of(config, steps=steps, dt=dt, record_every=record_every, integrator=integrator, t0=t0,
                            trajectory=trajectory, guards=guards, chunk_steps=chunk_steps, pairs=pairs, skin=skin)
-    integrator, trajectory, t0 = config.integrator, config.trajectory, config.t0
+    integrator, trajectory, t0 = config.stepper, config.trajectory, config.t0
     if dtype is None:
         dtype = np.dtype(states.theta.dtype) if states is not None else jnp.zeros(()).dtype
     params = params.astype(dtype)

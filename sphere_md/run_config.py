@@ -20,6 +20,7 @@ import numpy as np
 
 from sphere_md import records
 from sphere_md.inputs import InputError, check_int, check_range
+from sphere_md.integrators import Integrator, get_integrator
 from sphere_md.integrators import available as available_integrators
 
 PAIRS = ("auto", "all", "neighbor")
@@ -51,7 +52,9 @@ class RunConfig:
     dt            the step [sqrt(d / g)], > 0
     record_every  steps between records (>= 1; the last record closes a shorter interval when ``steps`` is not a
                   multiple of it: sphere_md.records)
-    integrator    "verlet", "gear", ... (``sphere-md info``'s list; sphere_md.integrators)
+    integrator    "verlet", "gear", ... (``sphere-md info``'s list; sphere_md.integrators), or an
+                  :class:`sphere_md.integrators.Integrator` of your own (files store its ``name``; only a
+                  registered name can be resumed from a file)
     t0            the time of the first record [sqrt(d / g)]
     trajectory    record every disk's position and velocity at each record
     guards        the run-time guards (non-finite values, deep overlaps, a disk leaving the band, a too-fast disk)
@@ -84,13 +87,23 @@ class RunConfig:
                       dt=check_range("dt", self.dt, 0.0, None, low_open=True),
                       skin=check_range("skin", self.skin, 0.0, None, low_open=True), t0=check_range("t0", self.t0),
                       trajectory=bool(self.trajectory), guards=bool(self.guards))
-        if self.integrator not in available_integrators():
-            raise InputError(f"integrator must be one of {', '.join(available_integrators())}, "
+        if not isinstance(self.integrator, Integrator) and self.integrator not in available_integrators():
+            raise InputError(f"integrator must be one of {', '.join(available_integrators())} or an Integrator, "
                              f"got {self.integrator!r}")
         if self.pairs not in PAIRS:
             raise InputError(f"pairs must be one of {', '.join(PAIRS)}, got {self.pairs!r}")
         for name, value in values.items():
             object.__setattr__(self, name, value)
+
+    @property
+    def stepper(self) -> Integrator:
+        """The integrator object the compiled run loop is given (the name resolved once, here)."""
+        return get_integrator(self.integrator)
+
+    @property
+    def integrator_name(self) -> str:
+        """The integrator's name, as files store it."""
+        return self.stepper.name
 
     def replace(self, **changes) -> RunConfig:
         return dataclasses.replace(self, **changes)

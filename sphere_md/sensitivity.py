@@ -200,7 +200,7 @@ def sensitivity(params: Params, state_or_states=None, wrt=DEFAULT_WRT, *, steps:
                            integrator=integrator, t0=t0, guards=guards, pairs=pairs, skin=skin)
     if config.trajectory:
         raise ValueError("sensitivity records the kinetic energy only: use a RunConfig with trajectory=False")
-    steps, dt, record_every, integrator = config.steps, config.dt, config.record_every, config.integrator
+    steps, dt, record_every, integrator = config.steps, config.dt, config.record_every, config.stepper
     t0, guards, pairs, skin = config.t0, config.guards, config.pairs, config.skin
     if mode not in MODES:
         raise ValueError(f"mode must be one of {', '.join(MODES)}, got {mode!r}")
@@ -231,7 +231,7 @@ def sensitivity(params: Params, state_or_states=None, wrt=DEFAULT_WRT, *, steps:
     j_mean, j_err = _mean_stderr(value)
     g_mean, g_err = _mean_stderr(grad)
     options = dict(steps=steps, dt=dt, record_every=record_every, average_from=average_from,
-                   integrator=integrator, mode=mode, window=window, replicas=int(value.shape[0]), t0=t0,
+                   integrator=integrator.name, mode=mode, window=window, replicas=int(value.shape[0]), t0=t0,
                    seed=seed if state_or_states is None else "none", remat=int(remat), guards=int(guards),
                    pairs="all" if nbrs is None else "neighbor",
                    pair_backward=pair_backward if (mode == "reverse" and nbrs is None) else "autodiff")

@@ -240,8 +240,8 @@ def simulate(params: Params, state: State, *, steps: int = 10000, dt: float = 1e
     given_params = params
     params = params.astype(dtype)
     mode = resolve_pairs(config.pairs, int(state.theta.shape[-1]), params.spin)
-    integrator, record_every, t0 = config.integrator, config.record_every, config.t0
-    options = dict(steps=config.steps, dt=config.dt, record_every=record_every, integrator=integrator, t0=t0,
+    integrator, record_every, t0 = config.stepper, config.record_every, config.t0
+    options = dict(steps=config.steps, dt=config.dt, record_every=record_every, integrator=integrator.name, t0=t0,
                    pairs=mode)
     stats = dict(redone_chunks=0, builds=0)
     if carry is None:

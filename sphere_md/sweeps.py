@@ -187,25 +187,28 @@ def sweep(params: Params, radii: Sequence[float], ns: Sequence[int], replicas: i
                                             zero_momentum=zero_momentum, band_width=band_width, dtype=dtype,
                                             max_area_fraction=0.9 if force else MAX_AREA_FRACTION,
                                             bidisperse=bidisperse)
-    file_attrs = dict(steps=steps, dt=dt, record_every=config.record_every, integrator=config.integrator, t0=config.t0,
+    file_attrs = dict(steps=steps, dt=dt, record_every=config.record_every, integrator=config.integrator_name,
+                      t0=config.t0,
                       seed=seed, speed=speed, zero_momentum=int(zero_momentum), trajectory=int(config.trajectory),
                       guards=int(config.guards), checkpoint_every=config.chunk_steps, force=int(force),
                       x64=int(dtype == np.float64), pairs=mode, skin=config.skin,
                       bidisperse="none" if bidisperse is None else ":".join(f"{v:.12g}" for v in bidisperse))
     file_attrs.update(attrs or {})
     grid = dict(params=batched_params, radii=radii, ns=ns, replicas=replicas, steps=steps, band_width=band_width)
-    return _run_grid(grid, file_attrs, batched_params, states, None, None, dtype, callback, shard)
+    return _run_grid(grid, file_attrs, batched_params, states, None, None, dtype, callback, shard, config.integrator)
 
 
-def _run_grid(grid, file_attrs, batched_params, states, carry, previous, dtype, callback, shard):
+def _run_grid(grid, file_attrs, batched_params, states, carry, previous, dtype, callback, shard, integrator=None):
+    """Run the members; the run options come from the file attributes (``integrator``: the object itself, when the
+    caller has one, else the attributes' registered name)."""
     a = file_attrs
 
     def on_chunk(partial: MembersResult):
         if callback is not None:
             callback(members_dataset(partial, attrs=a, checkpoint=True, **grid))
 
-    result = simulate_members(batched_params, states, config=run_config_of_attrs(a), callback=on_chunk, carry=carry,
-                              previous=previous, dtype=dtype, shard=shard)
+    result = simulate_members(batched_params, states, config=run_config_of_attrs(a, integrator), callback=on_chunk,
+                              carry=carry, previous=previous, dtype=dtype, shard=shard)
     return members_dataset(result, attrs=a, **grid)
 
 
@@ -213,11 +216,12 @@ _SWEEP_RUN_ATTRS = ("steps", "dt", "record_every", "integrator", "t0", "seed", "
                     "guards", "checkpoint_every", "force", "x64", "pairs")
 
 
-def run_config_of_attrs(a: dict) -> RunConfig:
+def run_config_of_attrs(a: dict, integrator=None) -> RunConfig:
     """The RunConfig a sweep file's attributes name (an older file without ``pairs`` ran all pairs, one without
-    ``skin`` the default skin)."""
+    ``skin`` the default skin); ``integrator``: the object to run instead of the attributes' registered name."""
     return RunConfig(steps=int(a["steps"]), dt=float(a["dt"]), record_every=int(a["record_every"]),
-                     integrator=str(a["integrator"]), t0=float(a.get("t0", 0.0)), trajectory=bool(int(a["trajectory"])),
+                     integrator=str(a["integrator"]) if integrator is None else integrator,
+                     t0=float(a.get("t0", 0.0)), trajectory=bool(int(a["trajectory"])),
                      guards=bool(int(a["guards"])), chunk_steps=int(a["checkpoint_every"]),
                      pairs=str(a.get("pairs", "all")), skin=float(a.get("skin", DEFAULT_SKIN)))
 

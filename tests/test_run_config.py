@@ -120,3 +120,23 @@ def test_params_from_attrs_inverts_params_attrs(params):
             assert back.latitude == sm.Params().latitude
             continue
         assert float(getattr(back, name)) == pytest.approx(float(getattr(params, name)), rel=1e-12), name
+
+
+def test_an_integrator_object_of_ones_own_runs_through_simulate_and_sweep():
+    """The drivers take an Integrator object as well as a name (resolved once, at RunConfig; the compiled code gets
+    the object): Verlet's own functions under another name give Verlet's numbers, and the files name it."""
+    from sphere_md.integrators import Integrator, get_integrator
+
+    verlet = get_integrator("verlet")
+    mine = Integrator("my-verlet", verlet.init, verlet.step, verlet.to_state, verlet.positions)
+    assert sm.RunConfig(integrator=mine).integrator_name == "my-verlet"
+    assert sm.RunConfig().stepper == verlet
+    params = sm.Params(radius=4.0)
+    state = sm.random_state(params, 8, seed=1, dtype=np.float64)
+    reference = sm.simulate(params, state, **SMALL)
+    ours = sm.simulate(params, state, integrator=mine, **SMALL)
+    np.testing.assert_array_equal(ours.series["kinetic_energy"], reference.series["kinetic_energy"])
+    assert sm.to_xarray(ours).attrs["integrator"] == "my-verlet"
+    ds = sm.sweep(params, [4.0], [8], 1, seed=1, dtype=np.float64, integrator=mine, **SMALL)
+    assert ds.attrs["integrator"] == "my-verlet"
+    np.testing.assert_allclose(ds.kinetic_energy.values[0, 0, 0], reference.series["kinetic_energy"], rtol=1e-12)

@@ -82,8 +82,15 @@ def available() -> tuple[str, ...]:
     return tuple(sorted(_REGISTRY))
 
 
-def get_integrator(name: str) -> Integrator:
-    """The integrator called ``name``; raises ValueError naming the allowed choices."""
-    if name not in _REGISTRY:
-        raise ValueError(f"integrator must be one of {', '.join(available())}, got {name!r}")
-    return _REGISTRY[name]()
+def get_integrator(name_or_integrator) -> Integrator:
+    """The integrator called ``name`` (a registered one), or the :class:`Integrator` given itself (yours: any
+    ``init``, ``step``, ``to_state`` of this interface); raises ValueError naming the allowed choices.
+
+    The drivers resolve a name once, at the boundary (:class:`sphere_md.RunConfig`), and hand the compiled code
+    the object (a static argument: its functions are module-level, so equal objects share one program)."""
+    if isinstance(name_or_integrator, Integrator):
+        return name_or_integrator
+    if name_or_integrator not in _REGISTRY:
+        raise ValueError(f"integrator must be one of {', '.join(available())} or an Integrator, "
+                         f"got {name_or_integrator!r}")
+    return _REGISTRY[name_or_integrator]()
