@@ -1,14 +1,17 @@
 """A/B of the step's cost between two checkouts of sphere_md (issue 20: the redesign must not slow the step).
 
     python benchmarks/redesign_ab.py --old DIR --new DIR [--n 16000] [--rounds 8] [--steps 400] [--out FILE]
+    python benchmarks/redesign_ab.py --old DIR --new DIR --workload falling [--n 4000] [--rounds 8] [--out FILE]
 
 Both trees are imported in child processes (two versions of one package cannot share a process), alternating
 old, new, old, new, ... for ``--rounds`` rounds, so that both see the same minutes of a shared machine's load.  Each
 child builds the throughput benchmark's system with its own tree (benchmarks/throughput.py: N disks on the
 band, area fraction 0.6, float32, the neighbor list, guards on), runs one warm-up chunk (compilation; the
 persistent cache is shared), then times ``--repeats`` chunks of ``--steps`` steps of the package's own run loop and
-reports the median ms per step.  Printed: each round's pair, the median of the per-round ratios new / old and
-their spread (min, max).  Not a test.
+reports the median ms per step.  ``--workload falling``: the falling pile of benchmarks/falling_pile.py instead
+(this harness's copy of it, run against each tree's sphere_md through the public ``simulate``: N disks at number
+density 0.5 on the band +-45 deg, gravity on, 8 500 steps, the 8 000 after the first chunk timed).  Printed: each
+round's pair, the median of the per-round ratios new / old and their spread (min, max).  Not a test.
 """
 
 from __future__ import annotations
@@ -39,10 +42,20 @@ print(json.dumps(dict(ms_per_step=1e3 * statistics.median(times) / steps, times=
 """
 
 
-def child(tree: str, n: int, steps: int, repeats: int) -> dict:
+FALLING_CHILD = r"""
+import json, sys
+sys.path.insert(0, sys.argv[1])
+import falling_pile
+print(json.dumps(falling_pile.bench_sphere_md(int(sys.argv[2]), False)))
+"""
+HERE = os.path.dirname(os.path.abspath(__file__))
+
+
+def child(tree: str, n: int, steps: int, repeats: int, workload: str = "settled") -> dict:
     env = dict(os.environ, PYTHONPATH=tree, JAX_PLATFORMS="cpu")
-    done = subprocess.run([sys.executable, "-c", CHILD, tree, str(n), str(steps), str(repeats)], env=env,
-                          capture_output=True, text=True, timeout=1800)
+    argv = ([sys.executable, "-c", CHILD, tree, str(n), str(steps), str(repeats)] if workload == "settled" else
+            [sys.executable, "-c", FALLING_CHILD, HERE, str(n)])
+    done = subprocess.run(argv, env=env, capture_output=True, text=True, timeout=1800)
     if done.returncode != 0:
         raise SystemExit(f"the child for {tree} failed: {done.stderr[-2000:]}")
     return json.loads(done.stdout.strip().splitlines()[-1])
@@ -56,19 +69,20 @@ def main(argv=None) -> int:
     parser.add_argument("--rounds", type=int, default=8)
     parser.add_argument("--steps", type=int, default=400)
     parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--workload", choices=("settled", "falling"), default="settled")
     parser.add_argument("--out", default=None)
     args = parser.parse_args(argv)
     rounds = []
     started = time.perf_counter()
     for k in range(args.rounds):
-        old = child(args.old, args.n, args.steps, args.repeats)
-        new = child(args.new, args.n, args.steps, args.repeats)
+        old = child(args.old, args.n, args.steps, args.repeats, args.workload)
+        new = child(args.new, args.n, args.steps, args.repeats, args.workload)
         rounds.append(dict(old_ms=old["ms_per_step"], new_ms=new["ms_per_step"],
                            ratio=new["ms_per_step"] / old["ms_per_step"]))
         print(f"round {k + 1}: old {old['ms_per_step']:.3f} ms/step, new {new['ms_per_step']:.3f} ms/step, "
               f"new / old {rounds[-1]['ratio']:.3f}", flush=True)
     ratios = [r["ratio"] for r in rounds]
-    summary = dict(n=args.n, steps=args.steps, rounds=rounds, median_ratio=statistics.median(ratios),
+    summary = dict(workload=args.workload, n=args.n, steps=args.steps, rounds=rounds, median_ratio=statistics.median(ratios),
                    min_ratio=min(ratios), max_ratio=max(ratios),
                    old_median_ms=statistics.median(r["old_ms"] for r in rounds),
                    new_median_ms=statistics.median(r["new_ms"] for r in rounds),
