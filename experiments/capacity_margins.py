@@ -14,6 +14,7 @@ margin the bounds keep (issue 21, item 1).  Not a test: minutes per size.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import math
 import os
@@ -43,12 +44,12 @@ def measure(n: int, steps: int, bidisperse: bool, seed: int = 0) -> dict:
     state = random_state(params, n, seed=seed, speed=1.0, diameter=diameter)
     params = params.astype(state.theta.dtype)
     pos, _ = sim._embedded(state, params)
-    bound = capacities.run_capacities(params, state, skin=sim.DEFAULT_SKIN)
-    doubled = {k: 2 * v for k, v in bound.items()}
+    caps = capacities.run_capacities(params, state, skin=sim.DEFAULT_SKIN)
+    # the JSON's names for the five capacities (docs/results/capacity/falling_pile_counts.json)
+    bound = dict(zip(("cell_capacity", "max_neighbors", "max_pairs", "max_contacts", "max_walls"),
+                     dataclasses.astuple(caps), strict=True))
     nbrs = nl.allocate(pos, state.active, state.diameter, params, skin=sim.DEFAULT_SKIN,
-                       cell_capacity=doubled["cell_capacity"], max_neighbors=doubled["max_neighbors"],
-                       max_pairs=doubled["max_pairs"], max_contacts=doubled["max_contacts"],
-                       max_walls=doubled["max_walls"])
+                       capacities=nl.Capacities(*(2 * v for v in dataclasses.astuple(caps))))
     carry = sim._initial_carry_jit(state, params, "verlet", 0.0, neighbors=nbrs)
     dt = jnp.asarray(1e-3, state.theta.dtype)
     chunk, every = 10, 100

@@ -112,11 +112,11 @@ def _min(x) -> float:
     return float(np.min(np.asarray(x)))
 
 
-def run_capacities(params: Params, state, skin: float) -> dict:
+def run_capacities(params: Params, state, skin: float) -> nl.Capacities:
     """The capacities of a list for ``state`` (one system, or a leading member axis) with Verlet ``skin`` [d]:
-    cell_capacity, max_neighbors, max_pairs, max_contacts, max_walls (module docstring), each capped at what N
-    disks can use.  Feed them to :func:`sphere_md.neighbors.allocate` as its ``min_*`` (a larger count at the
-    start still wins)."""
+    slots per cell, per row, in the half list, the contact list and the wall list (module docstring), each capped
+    at what N disks can use.  Feed them to :func:`sphere_md.neighbors.allocate` as its ``minimum`` (a larger count
+    at the start still wins)."""
 
     active = np.asarray(state.active, bool)
     diameter = np.asarray(state.diameter, np.float64)
@@ -152,8 +152,7 @@ def run_capacities(params: Params, state, skin: float) -> dict:
 
     width = d_max / 2 + contact_skin + _max(np.abs(np.asarray(params.drive_amplitude)))
     walls = min(2 * wall_bound(parallel, width, min_distance), n_slots) if surface.walls else 1
-    return dict(cell_capacity=int(cell), max_neighbors=int(row), max_pairs=int(pairs), max_contacts=int(contacts),
-                max_walls=int(walls))
+    return nl.Capacities(cell=int(cell), row=int(row), pairs=int(pairs), contacts=int(contacts), walls=int(walls))
 
 
 def overlap_bound(params: Params, state) -> float:
@@ -175,8 +174,5 @@ def overlap_bound(params: Params, state) -> float:
 def allocate(pos, state, params: Params, skin: float):
     """:func:`sphere_md.neighbors.allocate` at ``pos`` with at least :func:`run_capacities` (the run loop's list:
     sized once for the pile the run can reach)."""
-    bound = run_capacities(params, state, skin)
     return nl.allocate(pos, state.active, state.diameter, params, skin=skin,
-                       min_cell_capacity=bound["cell_capacity"], min_neighbors=bound["max_neighbors"],
-                       min_pairs=bound["max_pairs"], min_contacts=bound["max_contacts"],
-                       min_walls=bound["max_walls"])
+                       minimum=run_capacities(params, state, skin))

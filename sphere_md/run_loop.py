@@ -90,9 +90,7 @@ CAPACITY_FIELDS = 5
 def _neighbor_fields(neighbors, dtype):
     if neighbors is None:
         return jnp.zeros((CAPACITY_FIELDS,), jnp.int32), jnp.zeros((), dtype)
-    return (jnp.array([neighbors.cell_capacity, neighbors.max_neighbors, neighbors.max_pairs,
-                       neighbors.contact_capacity, neighbors.wall_capacity], jnp.int32),
-            jnp.asarray(neighbors.skin, dtype))
+    return neighbors.capacities.as_array(), jnp.asarray(neighbors.skin, dtype)
 
 
 def initial_carry(state: State, params: Params, integrator: str, t0=0.0, step0=0, neighbors=None) -> SimCarry:

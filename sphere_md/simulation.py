@@ -168,13 +168,12 @@ def attach_neighbors(carry: SimCarry, params: Params, integrator: str, mode: str
     if mode == "all":
         return _with_list(carry, None, batched)
     pos, active, diameter = _positions_jit(carry.integrator, params, integrator, batched)
-    stored = np.asarray(carry.neighbor_capacity).reshape(-1, CAPACITY_FIELDS).max(axis=0)
-    if stored[1] > 0:
+    stored = nl.Capacities.from_array(carry.neighbor_capacity)
+    if stored.row > 0:
+        # a checkpoint of an older version may lack the later capacities (0): those are measured again
         nbrs = nl.allocate(pos, active, diameter, params, skin=float(np.max(np.asarray(carry.neighbor_skin))),
-                           cell_capacity=int(stored[0]), max_neighbors=int(stored[1]),
-                           max_pairs=int(stored[2]) if stored[2] > 0 else None,
-                           max_contacts=int(stored[3]) if stored[3] > 0 else None,
-                           max_walls=int(stored[4]) if stored[4] > 0 else None)
+                           cell_capacity=stored.cell, max_neighbors=stored.row, max_pairs=stored.pairs or None,
+                           max_contacts=stored.contacts or None, max_walls=stored.walls or None)
     else:
         nbrs = nl.allocate(pos, active, diameter, params, skin=skin)
     return _with_list(carry, nbrs, batched)

@@ -111,9 +111,9 @@ def test_run_capacities_cover_the_start_and_scale_with_n(bidisperse):
         diameter = np.where(np.arange(n) % 2, 1.0, 1.4) if bidisperse else 1.0
         state = random_state(params, n, seed=0, diameter=diameter)
         out.append(capacities.run_capacities(params, state, 0.3))
-    assert large[0]["max_pairs"] > small[0]["max_pairs"] and large[0]["max_contacts"] > small[0]["max_contacts"]
-    assert small[0]["max_contacts"] <= small[0]["max_pairs"] <= 100 * small[0]["max_neighbors"] // 2 + 1
-    assert small[0]["max_walls"] <= 100
+    assert large[0].pairs > small[0].pairs and large[0].contacts > small[0].contacts
+    assert small[0].contacts <= small[0].pairs <= 100 * small[0].row // 2 + 1
+    assert small[0].walls <= 100
 
 
 def _run_log(tmp_path, *options):

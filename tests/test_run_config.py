@@ -140,3 +140,23 @@ def test_an_integrator_object_of_ones_own_runs_through_simulate_and_sweep():
     ds = sm.sweep(params, [4.0], [8], 1, seed=1, dtype=np.float64, integrator=mine, **SMALL)
     assert ds.attrs["integrator"] == "my-verlet"
     np.testing.assert_allclose(ds.kinetic_energy.values[0, 0, 0], reference.series["kinetic_energy"], rtol=1e-12)
+
+
+def test_capacities_round_trip_and_fix_or_bound_an_allocation():
+    """neighbors.Capacities (issue 20 item 3): the checkpoint's array form round-trips, an ensemble's rows give their
+    largest, ``capacities=`` fixes an allocation's slots exactly and ``minimum=`` bounds them from below."""
+    from sphere_md import neighbors as nl
+    from sphere_md.simulation import _embedded
+
+    caps = nl.Capacities(cell=7, row=30, pairs=640, contacts=128, walls=64)
+    assert nl.Capacities.from_array(caps.as_array()) == caps
+    assert nl.Capacities.from_array(np.stack([caps.as_array(), 2 * caps.as_array()])) == nl.Capacities(
+        14, 60, 1280, 256, 128)
+    params = sm.Params(radius=6.0)
+    state = sm.random_state(params, 80, seed=2, dtype=np.float64)
+    pos, _ = _embedded(state, params)
+    fixed = nl.allocate(pos, state.active, state.diameter, params, capacities=caps)
+    assert fixed.capacities == caps and not bool(fixed.overflow)
+    measured = nl.allocate(pos, state.active, state.diameter, params)
+    bounded = nl.allocate(pos, state.active, state.diameter, params, minimum=measured.capacities.at_least(caps))
+    assert bounded.capacities == measured.capacities.at_least(caps)

@@ -136,6 +136,7 @@ from sphere_md.neighbors.constants import (  # noqa: F401
 from sphere_md.neighbors.pair_loop import _ablated_pairs, neighbor_pairs  # noqa: F401
 from sphere_md.neighbors.tables import PairTable, _near_pairs, contact_table, pair_table, spin_table, wall_table  # noqa: F401
 from sphere_md.neighbors.verlet_list import (  # noqa: F401
+    Capacities,
     NeighborList,
     _aligned,
     _build,

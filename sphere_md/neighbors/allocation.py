@@ -18,7 +18,7 @@ from sphere_md.boundaries import near_walls
 from sphere_md.neighbors.cells import _cells, _close_candidates, _stencil, grid_for
 from sphere_md.neighbors.constants import CONTACT_MARGIN, CONTACT_MULTIPLIER
 from sphere_md.neighbors.tables import _near_pairs
-from sphere_md.neighbors.verlet_list import NeighborList, _aligned, rebuild
+from sphere_md.neighbors.verlet_list import Capacities, NeighborList, _aligned, rebuild
 from sphere_md.params import LEAF_NAMES, Params
 
 
@@ -87,7 +87,8 @@ def _contact_count(nbrs, pos, active, diameter, params, batched):
 def allocate(pos, active, diameter, params: Params, skin: float = 0.3, capacity_multiplier: float = 1.25,
              cell_capacity: int | None = None, max_neighbors: int | None = None, max_pairs: int | None = None,
              max_contacts: int | None = None, min_cell_capacity: int = 1, min_neighbors: int = 1, min_pairs: int = 1,
-             min_contacts: int = 1, max_walls: int | None = None, min_walls: int = 1) -> NeighborList:
+             min_contacts: int = 1, max_walls: int | None = None, min_walls: int = 1,
+             capacities: Capacities | None = None, minimum: Capacities | None = None) -> NeighborList:
     """A neighbor list for ``pos`` (host side, not jittable: it picks the static capacities).
 
     pos (N, 3), active (N,), diameter (N,) for one system, or with a leading member axis (M, N, ...) for an
@@ -105,7 +106,13 @@ def allocate(pos, active, diameter, params: Params, skin: float = 0.3, capacity_
     comes with the contact list: the disks found within d_i / 2 + contact skin of a parallel times the multiplier,
     plus N / 32 (disks settle onto the bottom wall), at most N rounded up (``max_walls=0``: none, the wall law
     runs over every disk; always none without a contact list).
+    ``capacities``: a :class:`Capacities` to take exactly (the keywords ``cell_capacity`` .. ``max_walls`` one by
+    one); ``minimum``: one to take at least (the keywords ``min_*``).
     """
+    if capacities is not None:
+        cell_capacity, max_neighbors, max_pairs, max_contacts, max_walls = dataclasses.astuple(capacities)
+    if minimum is not None:
+        min_cell_capacity, min_neighbors, min_pairs, min_contacts, min_walls = dataclasses.astuple(minimum)
     pos = jnp.asarray(pos)
     batched = pos.ndim == 3
     active = jnp.asarray(active, bool)

@@ -7,6 +7,7 @@ import dataclasses
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from sphere_md._pytree import dataclass, static_field
 from sphere_md.neighbors.cells import (
@@ -24,6 +25,42 @@ from sphere_md.neighbors.constants import (
 )
 from sphere_md.neighbors.tables import PairTable, contact_table, pair_table, spin_table, wall_table
 from sphere_md.params import Params
+
+
+@dataclasses.dataclass(frozen=True)
+class Capacities:
+    """The Verlet list's static slot counts, the shapes the compiled run loop is built for.
+
+    cell      slots per chart cell                       row       neighbours per disk (the dense rows' width)
+    pairs     slots of the half list (unordered pairs)   contacts  slots of the contact list (0: none, the pair
+                                                                   loop runs over the half list)
+    walls     slots of the wall list (0: none, the wall law runs over every disk)
+
+    ``as_array`` / ``from_array`` are the checkpoint's form (SimCarry.neighbor_capacity, this field order);
+    :func:`sphere_md.neighbors.allocate` takes one as ``capacities`` (exactly these) or ``minimum`` (at least these,
+    e.g. the packing bounds of :func:`sphere_md.capacities.run_capacities`).
+    """
+
+    cell: int
+    row: int
+    pairs: int
+    contacts: int
+    walls: int
+
+    FIELDS = ("cell", "row", "pairs", "contacts", "walls")
+
+    def as_array(self):
+        return jnp.array([self.cell, self.row, self.pairs, self.contacts, self.walls], jnp.int32)
+
+    @staticmethod
+    def from_array(values) -> Capacities:
+        """From a checkpoint's (5,) array, or the largest of an ensemble's (M, 5) rows."""
+        row = np.asarray(values).reshape(-1, 5).max(axis=0)
+        return Capacities(*(int(v) for v in row))
+
+    def at_least(self, other: Capacities) -> Capacities:
+        return Capacities(*(max(a, b) for a, b in zip(dataclasses.astuple(self), dataclasses.astuple(other),
+                                                       strict=True)))
 
 
 @dataclass
@@ -101,6 +138,12 @@ class NeighborList:
     def in_contact_mode(self) -> bool:
         """Whether the list carries a contact list (its table has a reference): what the run loop's rules follow."""
         return self.table is not None and self.table.reference is not None
+
+    @property
+    def capacities(self) -> Capacities:
+        """The list's static slot counts."""
+        return Capacities(self.cell_capacity, self.max_neighbors, self.max_pairs, self.contact_capacity,
+                          self.wall_capacity)
 
 
 def _aligned(slots: int) -> int:
