@@ -24,7 +24,7 @@ from sphere_md.initial import pad_state, random_state
 from sphere_md.io import open_sphere_md, read_final_state, to_xarray, write_netcdf
 from sphere_md.observables import angular_momentum_z, kinetic_energy, kinetic_energy_rotation
 from sphere_md.params import Params, contact_time, pair_contact_time, pair_restitution, wall_damping
-from sphere_md.run_config import RunConfig
+from sphere_md.run_config import Adjoint, RunConfig
 from sphere_md.sensitivity import sensitivity
 from sphere_md.simulation import SimulationResult, simulate
 from sphere_md.space import geodesic_distance, sphere_space, strip_space
@@ -39,7 +39,7 @@ from sphere_md.validation import InputError
 compile_cache.enable()
 
 __all__ = [
-    "__version__", "analysis", "angular_momentum_z", "contact_time", "defects", "geodesic_distance", "InputError",
+    "__version__", "Adjoint", "analysis", "angular_momentum_z", "contact_time", "defects", "geodesic_distance", "InputError",
     "interactions", "Interactions", "kinetic_energy", "kinetic_energy_rotation", "make_state", "open_sphere_md",
     "pad_state", "pair_contact_time", "pair_restitution", "Params", "random_state", "read_final_state", "RunConfig",
     "sensitivity", "simulate", "simulate_trajectory", "SimulationResult", "sphere_space", "State", "strip_space", "sweep",

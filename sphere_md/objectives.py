@@ -22,14 +22,14 @@ from sphere_md import records
 from sphere_md.initial import bidisperse_diameters_for, random_state
 from sphere_md.observables import kinetic_energy
 from sphere_md.params import LEAF_NAMES, Params
-from sphere_md.run_config import DEFAULT_SKIN
+from sphere_md.run_config import ADJOINT_MODES, DEFAULT_SKIN
 from sphere_md.simulation import FAULTS, initial_carry, resolve_pairs, scan_records, until_fits
 from sphere_md.state import State
 
 #: Params leaves a derivative may be taken with respect to (every traced leaf).
 DIFFERENTIABLE = LEAF_NAMES
 DEFAULT_WRT = ("gamma_n", "gamma_s", "k_n")
-MODES = ("reverse", "forward")
+MODES = ADJOINT_MODES
 # The vmapped replica axis: members of an ensemble agree on when to rebuild their neighbor lists (one lax.cond).
 _REPLICA_AXIS = "replica"
 

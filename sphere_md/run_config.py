@@ -22,6 +22,7 @@ from sphere_md import records
 from sphere_md.inputs import InputError, check_int, check_range
 from sphere_md.integrators import Integrator, get_integrator
 from sphere_md.integrators import available as available_integrators
+from sphere_md.params import PAIR_BACKWARDS
 
 PAIRS = ("auto", "all", "neighbor")
 
@@ -124,28 +125,69 @@ class RunConfig:
         return records.record_steps(self.steps, self.record_every)
 
 
+ADJOINT_MODES = ("reverse", "forward")
+
+
+@dataclasses.dataclass(frozen=True)
+class Adjoint:
+    """How :func:`sphere_md.sensitivity` differentiates the run (the derivative's options, validated once).
+
+    mode           "reverse" (``jax.value_and_grad`` through the rollout) or "forward" (``jax.jacfwd``)
+    remat          reverse mode rematerialises every step and every record (nested ``jax.checkpoint``): memory
+                   O((records + record_every) N) instead of O(steps N)
+    window         None (the exact derivative of the whole rollout) or tau [sqrt(d / g)]: truncated
+                   backpropagation, the carry's derivative cut at the start of every window of length tau (a
+                   multiple of record_every * dt, checked against the run's RunConfig)
+    pair_backward  reverse mode's derivative of the all-pairs loop: "blocked" (the chunked custom VJP of
+                   sphere_md.pair_gradient) or "autodiff"; the values are the same
+    """
+
+    mode: str = "reverse"
+    remat: bool = True
+    window: float | None = None
+    pair_backward: str = "blocked"
+
+    def __post_init__(self):
+        if self.mode not in ADJOINT_MODES:
+            raise InputError(f"mode must be one of {', '.join(ADJOINT_MODES)}, got {self.mode!r}")
+        if self.pair_backward not in PAIR_BACKWARDS:
+            raise InputError(f"pair_backward must be one of {', '.join(PAIR_BACKWARDS)}, got {self.pair_backward!r}")
+        if self.window is not None:
+            object.__setattr__(self, "window", check_range("window", self.window, 0.0, None, low_open=True))
+        object.__setattr__(self, "remat", bool(self.remat))
+
+
 RUN_OPTIONS = tuple(f.name for f in dataclasses.fields(RunConfig))
-_DEFAULTS = RunConfig()
-
-
+ADJOINT_OPTIONS = tuple(f.name for f in dataclasses.fields(Adjoint))
 def run_config_of(config: RunConfig | None, **options) -> RunConfig:
     """``config``, or a RunConfig from the keywords ``options`` (the drivers' keyword form).
 
     The two forms do not mix: with ``config`` given, every keyword must keep its default (TypeError otherwise), so
     that no option given by keyword is silently overridden.
     """
-    unknown = set(options) - set(RUN_OPTIONS)
+    return _object_of(RunConfig, config, options, "config")
+
+
+def adjoint_of(adjoint: Adjoint | None, **options) -> Adjoint:
+    """``adjoint``, or an Adjoint from the keywords ``options`` (mode, remat, window, pair_backward); not both."""
+    return _object_of(Adjoint, adjoint, options, "adjoint")
+
+
+def _object_of(kind, given, options, argument):
+    fields = tuple(f.name for f in dataclasses.fields(kind))
+    unknown = set(options) - set(fields)
     if unknown:
-        raise TypeError(f"unknown run options {', '.join(sorted(unknown))}; RunConfig has {', '.join(RUN_OPTIONS)}")
-    if config is None:
-        return RunConfig(**options)
-    if not isinstance(config, RunConfig):
-        raise TypeError(f"config must be a sphere_md.RunConfig, got {type(config).__name__}")
-    changed = [k for k, v in options.items() if not _same(v, getattr(_DEFAULTS, k))]
+        raise TypeError(f"unknown options {', '.join(sorted(unknown))}; {kind.__name__} has {', '.join(fields)}")
+    if given is None:
+        return kind(**options)
+    if not isinstance(given, kind):
+        raise TypeError(f"{argument} must be a sphere_md.{kind.__name__}, got {type(given).__name__}")
+    defaults = kind()
+    changed = [k for k, v in options.items() if not _same(v, getattr(defaults, k))]
     if changed:
-        raise TypeError(f"pass the run options either in config or as keywords, not both (got {', '.join(changed)} "
-                        "beside config)")
-    return config
+        raise TypeError(f"pass the options either in {argument} or as keywords, not both (got {', '.join(changed)} "
+                        f"beside {argument})")
+    return given
 
 
 def _same(a, b) -> bool:

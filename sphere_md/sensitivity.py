@@ -87,7 +87,6 @@ from sphere_md.io import attr_value, library_versions, params_attrs
 from sphere_md.objectives import (
     DEFAULT_WRT,
     DIFFERENTIABLE,  # noqa: F401  (public: the leaves a derivative may be taken with respect to)
-    MODES,
     _mean_stderr,
     _objective_batch,
     _prepare,
@@ -102,8 +101,8 @@ from sphere_md.objectives import (
     record_times,
     stack_states,  # noqa: F401  (public)
 )
-from sphere_md.params import PAIR_BACKWARDS, Params
-from sphere_md.run_config import DEFAULT_SKIN, RunConfig, run_config_of
+from sphere_md.params import Params
+from sphere_md.run_config import DEFAULT_SKIN, Adjoint, RunConfig, adjoint_of, run_config_of
 from sphere_md.state import State
 
 # --- results ------------------------------------------------------------------------------------------------
@@ -172,7 +171,7 @@ def sensitivity(params: Params, state_or_states=None, wrt=DEFAULT_WRT, *, steps:
                 seed: int = 0, speed: float = 1.0, zero_momentum: bool = False, t0: float = 0.0,
                 guards: bool = True, remat: bool = True, dtype=None, pairs: str = "auto",
                 skin: float = DEFAULT_SKIN, pair_backward: str = "blocked",
-                config: RunConfig | None = None) -> SensitivityResult:
+                config: RunConfig | None = None, adjoint: Adjoint | None = None) -> SensitivityResult:
     """Time-averaged kinetic energy J and its derivatives dJ/dp for p in ``wrt`` (see the module docstring).
 
     ``state_or_states``: a State, a State batched on a leading replica axis, or a list of States; if None,
@@ -192,7 +191,8 @@ def sensitivity(params: Params, state_or_states=None, wrt=DEFAULT_WRT, *, steps:
     forward mode and the neighbor list always use JAX's own derivative.  The values are the same either way.
     ``config``: the run options (steps, dt, record_every, integrator, t0, guards, pairs, skin) as one
     :class:`sphere_md.RunConfig` instead of keywords (the derivative run is one program: no chunks, no
-    trajectory).
+    trajectory); ``adjoint``: the derivative's options (mode, remat, window, pair_backward) as one
+    :class:`sphere_md.Adjoint`.
     """
     if config is None and steps is None:
         raise TypeError("sensitivity needs the number of steps (steps=...) or a RunConfig (config=...)")
@@ -202,10 +202,9 @@ def sensitivity(params: Params, state_or_states=None, wrt=DEFAULT_WRT, *, steps:
         raise ValueError("sensitivity records the kinetic energy only: use a RunConfig with trajectory=False")
     steps, dt, record_every, integrator = config.steps, config.dt, config.record_every, config.stepper
     t0, guards, pairs, skin = config.t0, config.guards, config.pairs, config.skin
-    if mode not in MODES:
-        raise ValueError(f"mode must be one of {', '.join(MODES)}, got {mode!r}")
-    if pair_backward not in PAIR_BACKWARDS:
-        raise ValueError(f"pair_backward must be one of {', '.join(PAIR_BACKWARDS)}, got {pair_backward!r}")
+    adjoint = adjoint_of(adjoint, mode=mode, remat=remat, window=window, pair_backward=pair_backward)
+    mode, remat, window, pair_backward = adjoint.mode, adjoint.remat, adjoint.window, adjoint.pair_backward
+    # the all-pairs loop reads its backward rule from the model's static choices (sphere_md.forces)
     params = params.replace(pair_backward=pair_backward)
     if state_or_states is None:
         if n is None:

@@ -42,7 +42,7 @@ def test_keywords_and_config_do_not_mix():
     assert run_config_of(config) is config and run_config_of(config, steps=10000) is config   # defaults: no conflict
     with pytest.raises(TypeError, match="not both"):
         run_config_of(config, steps=50)
-    with pytest.raises(TypeError, match="unknown run options"):
+    with pytest.raises(TypeError, match="unknown options step; RunConfig has"):
         run_config_of(None, step=50)
     assert set(RUN_OPTIONS) == {f.name for f in dataclasses.fields(sm.RunConfig)}
 
@@ -160,3 +160,21 @@ def test_capacities_round_trip_and_fix_or_bound_an_allocation():
     measured = nl.allocate(pos, state.active, state.diameter, params)
     bounded = nl.allocate(pos, state.active, state.diameter, params, minimum=measured.capacities.at_least(caps))
     assert bounded.capacities == measured.capacities.at_least(caps)
+
+
+def test_the_adjoint_is_one_validated_object_and_gives_the_keywords_result():
+    """sm.Adjoint (mode, remat, window, pair_backward): bad values refused with their names; sensitivity with it
+    equals sensitivity with the same keywords; the two forms do not mix."""
+    for bad, word in ((dict(mode="sideways"), "mode"), (dict(window=-1.0), "window"),
+                      (dict(pair_backward="fast"), "pair_backward")):
+        with pytest.raises(sm.InputError, match=word):
+            sm.Adjoint(**bad)
+    params = sm.Params(radius=4.0)
+    state = sm.random_state(params, 8, seed=1, dtype=np.float64)
+    run = dict(steps=100, dt=1e-3, record_every=20)
+    by_keywords = sm.sensitivity(params, state, ("gamma_n",), mode="forward", window=0.04, **run)
+    by_object = sm.sensitivity(params, state, ("gamma_n",), adjoint=sm.Adjoint(mode="forward", window=0.04),
+                               config=sm.RunConfig(**run))
+    assert by_object.gradient == by_keywords.gradient and by_object.options == by_keywords.options
+    with pytest.raises(TypeError, match="not both"):
+        sm.sensitivity(params, state, ("gamma_n",), mode="forward", adjoint=sm.Adjoint(), **run)
