@@ -107,6 +107,13 @@ def _initial_members(states: State, params: Params, integrator: str, t0, neighbo
     return jax.vmap(lambda s, p, nb: initial_carry(s, p, integrator, t0, neighbors=nb))(states, params, neighbors)
 
 
+@functools.partial(jax.jit, static_argnames=("integrator", "trajectory"))
+def _start_members(states: State, params: Params, integrator, t0, neighbors, trajectory):
+    """(the members' initial carry, their records at t0): the start as one program (one compilation, not two)."""
+    carry = _initial_members(states, params, integrator, t0, neighbors)
+    return carry, _observe_members(carry, params, t0, integrator, trajectory)
+
+
 @jax.jit
 def _embedded_members(states: State, params: Params):
     return jax.vmap(lambda s, p: p.surface.embed(s.theta, s.phi, s.v_theta, s.v_phi)[0])(states, params)
@@ -245,8 +252,8 @@ def simulate_members(params: Params, states: State | None, *, steps: int = 10000
             # sized for the densest pile any member can reach (sphere_md.capacities): the sweep compiles once
             nbrs = place(capacities.allocate(_embedded_members(dev_states, dev_params), dev_states, dev_params,
                                              config.skin))
-        dev_carry = _initial_members(dev_states, dev_params, integrator, t0_arr, nbrs)
-        first = _to_host(_observe_members(dev_carry, dev_params, t0_arr, integrator, trajectory), n_members)
+        dev_carry, first = _start_members(dev_states, dev_params, integrator, t0_arr, nbrs, trajectory)
+        first = _to_host(first, n_members)
         series = {k: [np.asarray(first[k])[:, None]] for k in series_names}
         series["time"] = [np.array([t0], np.float64)]
     else:

@@ -339,3 +339,10 @@ _initial_carry_jit = jax.jit(initial_carry, static_argnames=("integrator",))
 @functools.partial(jax.jit, static_argnames=("integrator", "trajectory"))
 def _observe_jit(carry, params, t, integrator, trajectory):
     return observe(carry, params, t, integrator, trajectory)
+
+
+@functools.partial(jax.jit, static_argnames=("integrator", "trajectory"))
+def _start_jit(state, params, integrator, t0, neighbors, trajectory):
+    """(the initial carry, the record at t0): a run's start as one program (one compilation of ~1 s, not two)."""
+    carry = initial_carry(state, params, integrator, t0, neighbors=neighbors)
+    return carry, observe(carry, params, jnp.asarray(t0, state.theta.dtype), integrator, trajectory)

@@ -64,6 +64,7 @@ from sphere_md.run_loop import (  # noqa: F401  (the run loop's names, re-export
     _neighbor_fields,
     _observe_jit,
     _per_disk_leaves,
+    _start_jit,
     advance,
     advance_program,
     initial_carry,
@@ -249,8 +250,8 @@ def simulate(params: Params, state: State, *, steps: int = 10000, dt: float = 1e
             pos, _ = _embedded(state, params)
             # sized for the pile the run can reach (sphere_md.capacities), so that the run loop compiles once
             nbrs = capacities.allocate(pos, state, params, config.skin)
-        carry = _initial_carry_jit(state, params, integrator, t0, neighbors=nbrs)
-        first = jax.device_get(_observe_jit(carry, params, jnp.asarray(t0, dtype), integrator, config.trajectory))
+        carry, first = _start_jit(state, params, integrator, t0, nbrs, config.trajectory)
+        first = jax.device_get(first)
         series = {k: [np.asarray(v)[None]] for k, v in first.items()}
         series["time"] = [np.array([t0])]
     else:

@@ -93,10 +93,11 @@ def test_one_compilation_for_the_grid(grid):
     assert grid["ds"].sizes == {"radius": 3, "n": 3, "replica": 4, "time": STEPS // RECORD + 1, "particle": 30}
     assert grid["traces"] == 1
     # other radii and parameter values, same shapes: the compiled program is reused, nothing is retraced
-    before = (ensembles.advance_members._cache_size(), ensembles._observe_members._cache_size())
+    before = (ensembles.advance_members._cache_size(), ensembles._start_members._cache_size())
     other = sm.sweep(sm.Params(k_n=1500.0, gamma_s=10.0), (7.0, 9.0, 11.0), NS, REPLICAS, seed=1, steps=CHUNK,
                      record_every=RECORD, chunk_steps=CHUNK)
-    assert (ensembles.advance_members._cache_size(), ensembles._observe_members._cache_size()) == before
+    assert (ensembles.advance_members._cache_size(), ensembles._start_members._cache_size()) == before
+    assert before[1] >= 1
     assert np.all(np.isfinite(other.kinetic_energy.values))
 
 
