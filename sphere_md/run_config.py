@@ -23,6 +23,7 @@ from sphere_md.inputs import InputError, check_int, check_range
 from sphere_md.integrators import Integrator, get_integrator
 from sphere_md.integrators import available as available_integrators
 from sphere_md.params import PAIR_BACKWARDS
+from sphere_md.validation import validate_run_options
 
 PAIRS = ("auto", "all", "neighbor")
 
@@ -83,9 +84,9 @@ class RunConfig:
     def __post_init__(self):
         # plain Python values (so the object is hashable and its fields go into files and static arguments as
         # they are), each checked once with one sentence naming the value and its range (InputError, a ValueError)
-        values = dict(steps=check_int("steps", self.steps, 0), record_every=check_int("record_every", self.record_every, 1),
+        steps, dt, record_every = validate_run_options(self.steps, self.dt, self.record_every)
+        values = dict(steps=steps, dt=dt, record_every=record_every,
                       chunk_steps=check_int("chunk_steps", self.chunk_steps, 1),
-                      dt=check_range("dt", self.dt, 0.0, None, low_open=True),
                       skin=check_range("skin", self.skin, 0.0, None, low_open=True), t0=check_range("t0", self.t0),
                       trajectory=bool(self.trajectory), guards=bool(self.guards))
         if not isinstance(self.integrator, Integrator) and self.integrator not in available_integrators():
@@ -158,7 +159,6 @@ class Adjoint:
 
 
 RUN_OPTIONS = tuple(f.name for f in dataclasses.fields(RunConfig))
-ADJOINT_OPTIONS = tuple(f.name for f in dataclasses.fields(Adjoint))
 def run_config_of(config: RunConfig | None, **options) -> RunConfig:
     """``config``, or a RunConfig from the keywords ``options`` (the drivers' keyword form).
 

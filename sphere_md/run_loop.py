@@ -84,7 +84,7 @@ class SimCarry:
 
 # (cell_capacity, max_neighbors, max_pairs, contact_capacity, wall_capacity): the list's static capacities, kept
 # in the carry.
-CAPACITY_FIELDS = 5
+CAPACITY_FIELDS = len(nl.Capacities.FIELDS)
 
 
 def _neighbor_fields(neighbors, dtype):
@@ -334,11 +334,6 @@ def advance(carry: SimCarry, params: Params, dt, t_start, **options):
 
 # One compiled program instead of ~100 op-by-op compilations (seconds at every CLI start).
 _initial_carry_jit = jax.jit(initial_carry, static_argnames=("integrator",))
-
-
-@functools.partial(jax.jit, static_argnames=("integrator", "trajectory"))
-def _observe_jit(carry, params, t, integrator, trajectory):
-    return observe(carry, params, t, integrator, trajectory)
 
 
 @functools.partial(jax.jit, static_argnames=("integrator", "trajectory"))

@@ -62,7 +62,6 @@ from sphere_md.run_loop import (  # noqa: F401  (the run loop's names, re-export
     _guard,
     _initial_carry_jit,
     _neighbor_fields,
-    _observe_jit,
     _per_disk_leaves,
     _start_jit,
     advance,

@@ -55,7 +55,7 @@ class Capacities:
     @staticmethod
     def from_array(values) -> Capacities:
         """From a checkpoint's (5,) array, or the largest of an ensemble's (M, 5) rows."""
-        row = np.asarray(values).reshape(-1, 5).max(axis=0)
+        row = np.asarray(values).reshape(-1, len(Capacities.FIELDS)).max(axis=0)
         return Capacities(*(int(v) for v in row))
 
     def at_least(self, other: Capacities) -> Capacities:
