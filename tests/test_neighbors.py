@@ -481,13 +481,14 @@ def test_trajectory_with_the_list_matches_all_pairs_and_resumes_bitwise(moving):
                                       np.asarray(getattr(b.final_state, name)), err_msg=name)
 
 
-def test_fast_steps_need_no_redo_as_the_list_is_refreshed_at_each_force_evaluation():
+def test_fast_steps_need_no_redo_as_the_list_is_refreshed_at_each_force_evaluation(moving):
     """Steps of 0.006 d, longer than half the contact skin at skin 0.1 (0.004 d): a list updated at the start of a
     step could not hold its contacts through such a step; the run loop refreshes the list at the positions of each
-    force evaluation, so nothing is redone, and the run equals the all-pairs one."""
-    params = Params(radius=5.0)
-    state = random_state(params, int(0.6 / area_fraction(params, 1)), seed=5, speed=6.0)
-    run = dict(steps=100, dt=1e-3, record_every=10, chunk_steps=100)
+    force evaluation, so nothing is redone, and the run equals the all-pairs one.  (The fixture's N and chunk: its
+    compiled programs serve these runs too.)"""
+    params, moving_state, _ = moving
+    state = random_state(params, moving_state.n, seed=5, speed=6.0)
+    run = dict(RUN, steps=100)
     a = simulate(params, state, pairs="all", **run)
     b = simulate(params, state, pairs="neighbor", skin=0.1, **run)
     assert b.neighbor_stats["redone_chunks"] == 0 and b.neighbor_stats["builds"] >= 10

@@ -147,9 +147,10 @@ def test_pair_correlation_shows_the_three_contact_peaks(packing):
 
 # --- (b) runs: neighbor list against all pairs -----------------------------------------------------------------
 
-@pytest.mark.parametrize("flat", [False, True], ids=["sphere", "strip"])
-def test_bidisperse_run_neighbor_list_equals_all_pairs(flat):
-    params, state = _packing(300, flat, seed=0)
+def test_bidisperse_run_neighbor_list_equals_all_pairs():
+    """On the sphere (the strip's list against all pairs, with diameters up to 15 % apart, is in
+    tests/test_neighbors.py: what bidispersity changes, the per-pair cutoff d_ij + skin, is geometry-free)."""
+    params, state = _packing(300, False, seed=0)
     params = params.astype(jnp.float64)
     run = dict(steps=200, dt=1e-3, record_every=20)
     a = simulate(params, state, pairs="all", **run)

@@ -100,7 +100,9 @@ def reference(tmp_path_factory):
 
 
 @pytest.mark.parametrize("kind", ["run", "sweep", "spin-sweep", "full-run"])
-def test_sigkill_then_resume_is_bitwise_the_uninterrupted_run(kind, reference, tmp_path):
+def test_sigkill_then_resume_is_bitwise_the_uninterrupted_run(kind, reference, tmp_path, capsys):
+    """Killed in a child process, resumed in this one (which wrote the reference: its compiled programs are
+    reused, so the resume costs no compilation); the SIGTERM tests below resume in a fresh child process."""
     argv = {"run": RUN, "sweep": SWEEP, "spin-sweep": SPIN_SWEEP, "full-run": FULL_RUN}[kind]
     out = str(tmp_path / f"{kind}.nc")
     code, err = _stop_at_checkpoint([*argv, "--out", out], out, signal.SIGKILL)
@@ -109,8 +111,9 @@ def test_sigkill_then_resume_is_bitwise_the_uninterrupted_run(kind, reference, t
         assert killed.attrs["status"] == "running"
         assert 1 < killed.sizes["time"] < 61
         assert any(name.startswith("checkpoint_carry_") for name in killed.variables)
-    proc = _resume([kind.removeprefix("spin-").removeprefix("full-"), "--resume", out])
-    assert f"wrote {out}" in proc.stdout
+    capsys.readouterr()
+    assert main([kind.removeprefix("spin-").removeprefix("full-"), "--resume", out]) == 0
+    assert f"wrote {out}" in capsys.readouterr().out
     _assert_same_file(out, reference[kind])
 
 

@@ -82,8 +82,10 @@ def _head_on(radius, speeds, dt, params, flat, integrator, start_phase):
     window = 1.5 * t_c
     for _ in range(4):
         steps = int(math.ceil((t_start + window) / dt / 100.0)) * 100 + TAIL_STEPS
+        # chunks of TAIL_STEPS steps divide every such run (100 k + TAIL_STEPS steps), so every dt and window
+        # runs the same compiled chunk (dt is traced): one program per surface, not one per run length
         result = simulate(params, state, steps=steps, dt=dt, record_every=1, integrator=integrator,
-                          trajectory=True)
+                          trajectory=True, chunk_steps=TAIL_STEPS)
         if result.status != "complete":
             raise RuntimeError(f"head-on run stopped: {result.status}")
         touching = np.asarray(result.series["n_contacts"]) > 0

@@ -9,6 +9,8 @@ compared as vectors; the kinetic energy is split into the rigid rotation about z
 
 from __future__ import annotations
 
+from types import SimpleNamespace
+
 import numpy as np
 
 from sphere_md.params import Params
@@ -54,14 +56,20 @@ def collision_data(radius: float = 3.0, speed: float = 1.0, impact_parameter: fl
     state = make_state(theta0, phi0, np.zeros(2), np.array([speed, -target_speed]))
     approach_steps = int(round(gap / (speed + target_speed) / dt / 10)) * 10
     total_steps = approach_steps + int(round(0.4 / dt / 10)) * 10
-    full = simulate(params, state, steps=total_steps, dt=dt, record_every=10)
+    full = simulate(params, state, steps=total_steps, dt=dt, record_every=10, trajectory=True)
     touching = np.flatnonzero(full.series["n_contacts"] > 0)
     t = full.series["time"]
     if touching.size == 0:
         raise RuntimeError("the two disks did not collide; increase the speed or reduce the impact parameter")
     first, last = touching[0], touching[-1]
-    before = simulate(params, state, steps=max(10, (first - 1) * 10), dt=dt, record_every=10).final_state
-    after = simulate(params, state, steps=min(total_steps, (last + 2) * 10), dt=dt, record_every=10).final_state
+
+    def recorded(k):
+        """The state at record k (step 10 k), read from the trajectory: one run, one compiled program."""
+        return SimpleNamespace(**{name: np.asarray(full.series[f"trajectory_{name}"][k])
+                                  for name in ("theta", "phi", "v_theta", "v_phi")})
+
+    before = recorded(max(1, first - 1))
+    after = recorded(min(total_steps // 10, last + 2))
     n_a, n_b = (_unit(before.theta[k], before.phi[k]) for k in range(2))
     contact = (n_a + n_b) / np.linalg.norm(n_a + n_b)
     theta_c = np.arccos(contact[2])
