@@ -142,6 +142,7 @@ def main(argv=None) -> int:
     ds.attrs = {k: attr_value(v) for k, v in {"format": "sphere_md", "kind": "steady_sensitivity_reference",
                                                **params_attrs(params), **library_versions(), "n": args.n,
                                                "replicas": args.replicas, "dt": args.dt, "steps": steps,
+                                               "record_every": args.record_every, "seed": args.seed,
                                                "average_from": args.average_from, "simulation_wall_time_s": wall,
                                                "dtype": "float32" if args.float32 else "float64"}.items()}
     write_netcdf(ds, out / "reference.nc")

@@ -31,8 +31,9 @@ LAYERS = [
     # 7 the run driver
     {"run_config", "driver", "run_loop", "simulation", "checkpoint"},
     # 8 ensembles, sensitivity, trajectories, analysis
-    {"member_states", "ensembles", "sweeps", "objectives", "sensitivity", "fd_reference", "calibration", "trajectory",
-     "analysis", "analysis.geometry", "analysis.dynamics", "analysis.structure", "analysis.files"},
+    {"member_states", "ensembles", "sweeps", "objectives", "sensitivity", "fd_reference", "gradient_error",
+     "calibration", "trajectory", "analysis", "analysis.geometry", "analysis.dynamics", "analysis.structure",
+     "analysis.files"},
     # 9 the studies behind sphere-md reproduce
     {"studies", "studies.statistics", "studies.plan", "studies.judge", "studies.claims", "studies.specs",
      "studies.mechanism_verdict", "studies.collision", "studies.mechanism", "studies.checks",
