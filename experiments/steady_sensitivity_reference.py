@@ -159,7 +159,8 @@ def table(rows, args, wall) -> str:
     """The markdown table of :func:`main`'s rows, with the command and the simulation wall time."""
     lines = [f"# Steady-state sensitivity reference: {args.system} bed", "",
              "`python experiments/steady_sensitivity_reference.py OUT --system "
-             f"{args.system} --replicas {args.replicas} --rel-h {args.rel_h} --horizons {args.horizons} "
+             f"{args.system} --replicas {args.replicas} --params {args.params} --rel-h {args.rel_h} "
+             f"--horizons {args.horizons} "
              f"--average-from {args.average_from:g}` (N = {args.n}, R = {args.radius:g}, dt = {args.dt:g}, "
              f"{'float32' if args.float32 else 'float64'}); simulation wall time {wall:.0f} s.", "",
              "J_T = mean KE over t in [t_a, T]; dJ_T/dp by central differences with common random numbers; h by "
