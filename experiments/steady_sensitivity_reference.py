@@ -44,6 +44,8 @@ import xarray as xr  # noqa: E402
 
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent.parent))
 
+from batch_files import cached_batch, write_text  # noqa: E402  (experiments/, the script's own folder)
+
 from sphere_md.fd_reference import central_difference, choose_step, time_averages  # noqa: E402
 from sphere_md.io import attr_value, library_versions, params_attrs, write_netcdf  # noqa: E402
 from sphere_md.params import Params  # noqa: E402
@@ -58,22 +60,19 @@ def floats(text):
 
 def run_batch(path: pathlib.Path, params: Params, name: str, h: float, states, run: dict) -> xr.Dataset:
     """KE series of one batch at p + h and p - h (same states), cached in ``path``."""
-    if path.exists():
-        with xr.open_dataset(path) as ds:
-            return ds.load()
     value = float(getattr(params, name))
-    started = time.perf_counter()
-    series = {}
-    for sign, label in ((1, "plus"), (-1, "minus")):
-        ke, status = kinetic_energy_series(params.replace(**{name: value + sign * h}), states, **run)
-        if status != "complete":
-            raise RuntimeError(f"{path}: the run at {name} = {value + sign * h:g} stopped: {status}")
-        series[label] = ke
-    ds = xr.Dataset({f"kinetic_energy_{k}": (("replica", "record"), v, {"units": "m g d"}) for k, v in series.items()})
-    ds.attrs = {"param": name, "h": h, "wall_time_s": time.perf_counter() - started}
-    path.parent.mkdir(parents=True, exist_ok=True)
-    write_netcdf(ds, path)
-    return ds
+
+    def compute():
+        series = {}
+        for sign, label in ((1, "plus"), (-1, "minus")):
+            ke, status = kinetic_energy_series(params.replace(**{name: value + sign * h}), states, **run)
+            if status != "complete":
+                raise RuntimeError(f"{path}: the run at {name} = {value + sign * h:g} stopped: {status}")
+            series[label] = ke
+        return xr.Dataset({f"kinetic_energy_{k}": (("replica", "record"), v, {"units": "m g d"})
+                           for k, v in series.items()}, attrs={"param": name, "h": h})
+
+    return cached_batch(path, compute)
 
 
 def main(argv=None) -> int:
@@ -147,11 +146,7 @@ def main(argv=None) -> int:
                                                "dtype": "float32" if args.float32 else "float64"}.items()}
     write_netcdf(ds, out / "reference.nc")
     if args.results:
-        path = pathlib.Path(args.results)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_suffix(path.suffix + ".tmp")
-        tmp.write_text(text)
-        os.replace(tmp, path)
+        write_text(args.results, text)
     return 0
 
 

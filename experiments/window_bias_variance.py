@@ -37,6 +37,8 @@ import xarray as xr  # noqa: E402
 
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent.parent))
 
+from batch_files import cached_batch, write_text  # noqa: E402  (experiments/, the script's own folder)
+
 from sphere_md.fd_reference import time_averages  # noqa: E402
 from sphere_md.gradient_error import best_window, estimator_error  # noqa: E402
 from sphere_md.io import attr_value, params_from_attrs, write_netcdf  # noqa: E402
@@ -49,18 +51,15 @@ def floats(text):
 
 def run_batch(path: pathlib.Path, params, names, states, tau: float, run: dict) -> xr.Dataset:
     """The windowed Jacobian dKE(t_k)/dp (replica, record, param) of one batch, cached in ``path``."""
-    if path.exists():
-        with xr.open_dataset(path) as ds:
-            return ds.load()
-    started = time.perf_counter()
-    _, jac, status = kinetic_energy_jacobian(params, states, tuple(names), window=tau, **run)
-    if status != "complete":
-        raise RuntimeError(f"{path}: the run stopped: {status}")
-    ds = xr.Dataset({"jacobian": (("replica", "record", "param"), jac)}, coords={"param": list(names)})
-    ds.attrs = {"window": tau, "wall_time_s": time.perf_counter() - started}
-    path.parent.mkdir(parents=True, exist_ok=True)
-    write_netcdf(ds, path)
-    return ds
+
+    def compute():
+        _, jac, status = kinetic_energy_jacobian(params, states, tuple(names), window=tau, **run)
+        if status != "complete":
+            raise RuntimeError(f"{path}: the run stopped: {status}")
+        return xr.Dataset({"jacobian": (("replica", "record", "param"), jac)}, coords={"param": list(names)},
+                          attrs={"window": tau})
+
+    return cached_batch(path, compute)
 
 
 def main(argv=None) -> int:
@@ -126,11 +125,7 @@ def main(argv=None) -> int:
     write_netcdf(ds, out / "window_errors.nc")
     figure(rows, names, horizons, out / "window_bias_variance.png")
     if args.results:
-        path = pathlib.Path(args.results)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_suffix(path.suffix + ".tmp")
-        tmp.write_text(text)
-        os.replace(tmp, path)
+        write_text(args.results, text)
     return 0
 
 
