@@ -46,6 +46,7 @@ import numpy as np  # noqa: E402
 
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent.parent))
 
+from sphere_md.fd_reference import time_averages  # noqa: E402
 from sphere_md.params import Params  # noqa: E402
 from sphere_md.sensitivity import ensemble_states, kinetic_energy_jacobian, kinetic_energy_series  # noqa: E402
 
@@ -58,11 +59,7 @@ def parse_floats(text):
 
 def running_means(series, times, horizons):
     """(..., len(horizons)): mean of ``series`` (..., T) over the records t_k <= T for each horizon T."""
-    out = []
-    for horizon in horizons:
-        keep = times <= horizon + 1e-9
-        out.append(series[..., keep].mean(axis=-1))
-    return np.stack(out, axis=-1)
+    return time_averages(series, times, horizons, average_from=0.0)
 
 
 def stderr(x, axis=0):

@@ -107,6 +107,9 @@ def main(argv=None) -> int:
     run = dict(steps=steps, dt=args.dt, record_every=args.record_every)
     times = args.dt * args.record_every * np.arange(steps // args.record_every + 1)
     starts = list(range(0, args.replicas, args.batch))
+    # one ensemble per batch, the same for every parameter and step (common random numbers across them too)
+    batch_states = [ensemble_states(params, args.n, min(args.batch, args.replicas - first), seed=args.seed + first,
+                                    dtype=dtype) for first in starts]
     started = time.perf_counter()
     rows, wall = [], 0.0
     for name in names:
@@ -115,9 +118,7 @@ def main(argv=None) -> int:
         for r in rel_h:
             h = r * p0
             parts = []
-            for b, first in enumerate(starts):
-                count = min(args.batch, args.replicas - first)
-                states = ensemble_states(params, args.n, count, seed=args.seed + first, dtype=dtype)
+            for b, states in enumerate(batch_states):
                 ds = run_batch(out / name / f"h{r:g}" / f"batch{b:04d}.nc", params, name, h, states, run)
                 wall += float(ds.attrs["wall_time_s"])
                 parts.append(ds)

@@ -86,13 +86,13 @@ def main(argv=None) -> int:
     times = dt * record_every * np.arange(steps // record_every + 1)
     windows = floats(args.windows)
     starts = list(range(0, args.replicas, args.batch))
+    batch_states = [ensemble_states(params, n, min(args.batch, args.replicas - first), seed=args.seed + first,
+                                    dtype=jnp.float64) for first in starts]
     gradients, wall = {}, 0.0
     started = time.perf_counter()
     for tau in windows:
         parts = []
-        for b, first in enumerate(starts):
-            count = min(args.batch, args.replicas - first)
-            states = ensemble_states(params, n, count, seed=args.seed + first, dtype=jnp.float64)
+        for b, states in enumerate(batch_states):
             ds = run_batch(out / f"tau{tau:g}" / f"batch{b:04d}.nc", params, names, states, tau, run)
             wall += float(ds.attrs["wall_time_s"])
             parts.append(ds.jacobian.values)
