@@ -6,10 +6,16 @@ STAMP := $(VENV)/.installed
 
 .PHONY: install run test lint reproduce reproduce-standard reproduce-full bench clean
 
+# --no-compile: pip byte-compiles every module it installs (~14 000, one by one: 44 of an 89 s install, measured
+# 2026-12-24); Python compiles the ~1 900 a run or the tests import on first use instead (~10 s once).  So that
+# those compiled files are kept, the targets below run with PYTHONDONTWRITEBYTECODE unset (an environment that
+# sets it would otherwise recompile jax, scipy, xarray... in every process, ~10 s each).
+unexport PYTHONDONTWRITEBYTECODE
+
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
-	$(BIN)/python -m pip install --quiet -e ".[dev]"
+	$(BIN)/python -m pip install --quiet --no-compile -e ".[dev]"
 	touch $(STAMP)
 
 install: $(STAMP)

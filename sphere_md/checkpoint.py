@@ -106,12 +106,15 @@ def strip(ds: xr.Dataset) -> xr.Dataset:
     return ds
 
 
-def from_variables(ds: xr.Dataset, template, group: str, where: str = "the file"):
+def from_variables(ds: xr.Dataset, template, group: str, where: str = "the file", host_values: bool = False):
     """The pytree of ``template``'s structure with every leaf read exactly from ``ds``.
 
     ``template`` is any pytree of the expected structure whose leaves have ``shape`` and ``dtype`` (arrays or
     ``jax.ShapeDtypeStruct``, e.g. from ``jax.eval_shape``).  Leaves come back as numpy arrays of the stored
     dtype; the dtype *kind* (float, int, bool) and the shape must match the template.
+    A 64-bit leaf is refused without jax x64 (a carry written by a float64 run), unless ``host_values``: the
+    group holds host constants that the caller casts to the run's dtype itself (a sweep's per-member Params are
+    stored in float64 whatever the run's precision, and a float32 sweep must resume without x64).
     """
     import jax
 
@@ -144,7 +147,7 @@ def from_variables(ds: xr.Dataset, template, group: str, where: str = "the file"
         want = np.dtype(leaf.dtype) if hasattr(leaf, "dtype") else np.asarray(leaf).dtype
         if (dtype.kind == "b") != (want.kind == "b") or (dtype.kind == "f") != (want.kind == "f"):
             raise FileFormatError(f"{where}: checkpoint variable {name} is {dtype}, this configuration needs {want}")
-        if dtype.itemsize == 8 and dtype.kind in "fiu" and not jax.config.jax_enable_x64:
+        if dtype.itemsize == 8 and dtype.kind in "fiu" and not jax.config.jax_enable_x64 and not host_values:
             raise FileFormatError(f"{where}: its checkpoint is in 64-bit precision; resume it with jax x64 enabled")
         leaves.append(value)
     return jax.tree_util.tree_unflatten(jax.tree_util.tree_structure(template), leaves)

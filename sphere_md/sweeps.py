@@ -258,7 +258,7 @@ def resume_sweep(ds: xr.Dataset, *, callback=None, shard: bool = True, attrs: di
     n_members, n_max = len(radii) * len(ns) * replicas, max(ns)
     static = static_params_from_attrs(a)
     params_template = dataclasses.replace(static, **{k: np.zeros(n_members, np.float64) for k in LEAF_NAMES})
-    batched_params = ckpt.from_variables(ds, params_template, "params", where)
+    batched_params = ckpt.from_variables(ds, params_template, "params", where, host_values=True)
     integrator = str(a["integrator"])
     state_shape = State(*(jax.ShapeDtypeStruct((n_max,), bool if f == "active" else dtype) for f in _STATE_FIELDS))
     member_params = jax.tree_util.tree_map(lambda x: np.asarray(x)[0], batched_params).astype(dtype)

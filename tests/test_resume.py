@@ -129,6 +129,26 @@ def test_sigterm_then_resume_of_a_spin_run_is_bitwise(reference, tmp_path):
     _assert_same_file(out, reference["spin-run"])
 
 
+def test_a_float32_sweep_resumes_without_x64(tmp_path):
+    """The default precision: a float32 sweep killed at a checkpoint resumes in a process without jax x64 (its
+    per-member Params are stored in float64 whatever the run's precision; until 2026-12-24 the resume refused
+    them as a 64-bit checkpoint), and the resumed file keeps the records written before the kill."""
+    out = str(tmp_path / "sweep32.nc")
+    argv = [a for a in SWEEP if a != "--x64"]
+    code, err = _stop_at_checkpoint([*argv, "--out", out], out, signal.SIGKILL)
+    assert code == -signal.SIGKILL, err
+    with xr.open_dataset(out) as killed:
+        assert killed.attrs["status"] == "running" and int(killed.attrs["x64"]) == 0
+        assert killed["checkpoint_params_k_n"].dtype == np.float64
+        assert killed["checkpoint_carry_integrator_pos"].dtype == np.float32
+        before = killed.kinetic_energy.load()
+    _resume(["sweep", "--resume", out])
+    with xr.open_dataset(out) as done:
+        assert done.attrs["status"] == "complete" and done.sizes["time"] == 61
+        assert done.kinetic_energy.dtype == np.float32
+        np.testing.assert_array_equal(done.kinetic_energy.values[..., :before.sizes["time"]], before.values)
+
+
 def test_sigterm_writes_the_checkpoint_then_resume_is_bitwise(reference, tmp_path, capsys):
     out = str(tmp_path / "run.nc")
     code, err = _stop_at_checkpoint([*RUN, "--out", out], out, signal.SIGTERM)

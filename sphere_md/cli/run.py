@@ -300,7 +300,7 @@ def _resumed_run(args):
     dtype = np.dtype(np.float64 if int(a["x64"]) else np.float32)
     static = static_params_from_attrs(a)
     params = ckpt.from_variables(ds, static.replace(**{k: np.zeros((), np.float64) for k in LEAF_NAMES}), "params",
-                                 where)
+                                 where, host_values=True)
     try:
         fields = [ds[f].values for f in ("theta", "phi", "v_theta", "v_phi")]
         state = State(*(x.astype(dtype) for x in fields), ds["active"].values.astype(bool),
