@@ -9,6 +9,15 @@ as on CI's fresh clone).
 import os
 
 os.environ.setdefault("JAX_PLATFORMS", "cpu")
+# The tests' XLA CPU pipeline: the legacy elemental kernels instead of the fusion emitters.  The suite is mostly
+# compilation of small programs, which this makes ~23 % faster (test_neighbors + test_integrators + test_ablations
+# on two workers: 302 -> 233 s, 2026-12-24); the package's default (what users run) keeps the fusion emitters,
+# which step large systems faster (N = 16 000: 2.26 vs 3.43 ms a step).  tests/test_xla_pipeline.py checks that a
+# run under the default pipeline gives the tests' numbers.  Set here, before jax starts, so that every child
+# process a test starts (CLI runs, notebook kernels) inherits it.  SPHERE_MD_TEST_XLA=default keeps the default.
+TEST_XLA_FLAG = "--xla_cpu_use_fusion_emitters=false"
+if os.environ.get("SPHERE_MD_TEST_XLA") != "default" and TEST_XLA_FLAG not in os.environ.get("XLA_FLAGS", ""):
+    os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} {TEST_XLA_FLAG}".strip()
 
 import jax  # noqa: E402
 

@@ -187,8 +187,9 @@ SHARDED = textwrap.dedent("""
 
 def test_sharded_over_two_devices_gives_the_same_numbers(grid, tmp_path):
     out = tmp_path / "sharded.nc"
-    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2", JAX_PLATFORMS="cpu",
-               JAX_COMPILATION_CACHE_DIR=os.path.join(REPO, ".jax_cache"))
+    # the device count added to the tests' own flags (tests/conftest.py), so both runs use one XLA pipeline
+    env = dict(os.environ, XLA_FLAGS=f"{os.environ.get('XLA_FLAGS', '')} --xla_force_host_platform_device_count=2",
+               JAX_PLATFORMS="cpu", JAX_COMPILATION_CACHE_DIR=os.path.join(REPO, ".jax_cache"))
     script = SHARDED.format(radii=RADII, ns=NS, seed=SEED, steps=CHUNK, record=RECORD, chunk=CHUNK)
     proc = subprocess.run([sys.executable, "-c", script, str(out)], env=env, capture_output=True, text=True,
                           timeout=300)
