@@ -133,3 +133,26 @@ def test_forced_huge_dt_stops_with_the_step_and_keeps_its_records(tmp_path):
             assert np.all(np.isfinite(ds[name].values)), name
         assert np.all(np.isfinite(ds.theta.values)) and np.all(np.isfinite(ds.v_phi.values))
     assert [p for p in os.listdir(tmp_path) if p.startswith(".tmp-")] == []
+
+
+def test_default_checkpoints_are_throttled_and_an_explicit_interval_is_kept(tmp_path, monkeypatch):
+    """Without --checkpoint-every a short run writes its file once, at the end (CHECKPOINT_MIN_INTERVAL_S); with it,
+    at every interval (status "running"), then "complete"."""
+    from sphere_md.cli import main
+    from sphere_md.cli import run as run_cli
+
+    statuses = []
+    write = run_cli.write_netcdf
+    monkeypatch.setattr(run_cli, "write_netcdf", lambda ds, path, **k: statuses.append(ds.attrs["status"]) or
+                        write(ds, path, **k))
+    argv = ["run", "--n", "8", "--radius", "4", "--steps", "200", "--record-every", "10", "--no-progress"]
+    assert main([*argv, "--out", str(tmp_path / "a.nc")]) == 0
+    assert statuses == ["complete"]                  # 20 chunks of the default interval, within 10 s: no checkpoint
+    statuses.clear()
+    assert main([*argv, "--checkpoint-every", "40", "--out", str(tmp_path / "b.nc")]) == 0
+    # a checkpoint after every chunk but the last, which the complete file replaces
+    assert statuses[-1] == "complete" and statuses[:-1] == ["running"] * 4
+    statuses.clear()
+    monkeypatch.setattr(run_cli, "CHECKPOINT_MIN_INTERVAL_S", 0.0)
+    assert main([*argv, "--out", str(tmp_path / "c.nc")]) == 0
+    assert statuses[-1] == "complete" and statuses[:-1] == ["running"] * 19

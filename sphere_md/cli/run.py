@@ -84,7 +84,7 @@ def add_checkpoint_options(p):
                         "comes from the file, an option given here must agree with it")
     p.add_argument("--checkpoint-every", type=_int, default=None, metavar="STEPS",
                    help="steps between checkpoints, rounded to whole records (default: 1/20 of the run, at most "
-                        "20000)")
+                        f"20000, and at most one checkpoint every {CHECKPOINT_MIN_INTERVAL_S:g} s of wall time)")
 
 
 def check_output_path(path: str, option: str = "--out", example: str = "run.nc"):
@@ -101,6 +101,28 @@ def check_output_path(path: str, option: str = "--out", example: str = "run.nc")
 def default_checkpoint_every(steps: int, record_every: int) -> int:
     """About 1/20 of the run in whole records, at most 20000 steps, at least one record."""
     return max(record_every, min(20000, (steps // 20) // record_every * record_every or record_every))
+
+
+# Without --checkpoint-every, a checkpoint is written no more often than this [wall-clock s]: a short run writes its
+# file once, at the end (the default run, N = 100 for 10 000 steps, wrote it at each of its 20 chunks: 1.9 s of an
+# 11 s warm start), and a killed run loses at most this much work plus one chunk.  --checkpoint-every STEPS writes
+# at every STEPS, as asked.
+CHECKPOINT_MIN_INTERVAL_S = 10.0
+
+
+def checkpoint_due(explicit: bool):
+    """``due()``: whether a chunk's checkpoint is written now (every chunk if ``explicit``, else when
+    CHECKPOINT_MIN_INTERVAL_S have passed since the last write or the start)."""
+    last = [time.perf_counter()]
+
+    def due() -> bool:
+        now = time.perf_counter()
+        if explicit or now - last[0] >= CHECKPOINT_MIN_INTERVAL_S:
+            last[0] = now
+            return True
+        return False
+
+    return due
 
 
 def geometry_from_init(args):
@@ -343,9 +365,11 @@ def run_command(args) -> int:
     def checkpoint_dataset(partial):
         return ckpt.add_checkpoint(to_xarray(partial, attrs), {"carry": partial.carry, "params": partial.params})
 
+    due = checkpoint_due(args.checkpoint_every is not None)
     with Interrupt() as interrupt:
         def on_chunk(partial):
-            write_netcdf(checkpoint_dataset(partial), out)
+            if due():
+                write_netcdf(checkpoint_dataset(partial), out)
             if bar is not None:
                 bar.update(int(partial.carry.step) - bar.n)
             if interrupt.signum is not None:

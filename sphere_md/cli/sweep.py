@@ -33,6 +33,7 @@ from sphere_md.cli.run import (
     check_output_path,
     check_resume_options,
     check_version,
+    checkpoint_due,
     default_checkpoint_every,
     enable_x64_for,
     progress_bar,
@@ -183,9 +184,11 @@ def sweep_command(args) -> int:
         if writer:
             write_netcdf(ds, out, encoding=compressed_encoding(ds))
 
+    due = checkpoint_due(args.checkpoint_every is not None)
     with Interrupt() as interrupt:
         def on_chunk(partial):
-            write(partial)
+            if due():
+                write(partial)
             if bar is not None:
                 bar.update((partial.sizes["time"] - 1) * int(partial.attrs["record_every"]) - bar.n)
             if interrupt.signum is not None:
