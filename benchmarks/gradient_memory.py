@@ -75,7 +75,7 @@ def main(argv=None):
     ap.add_argument("--mode", choices=("reverse", "forward"), default="reverse",
                     help="derivative mode of the gradient program (forward: jax.jacfwd, one tangent per parameter)")
     ap.add_argument("--pair-backward", choices=("autodiff", "blocked"), default="blocked",
-                    help="Params.pair_backward of the all-pairs programs: blocked (sphere_md.pair_gradient, what "
+                    help="the all-pairs source's backward (AllPairs(backward=...)): blocked (sphere_md.pair_gradient, what "
                          "sensitivity() uses in reverse mode) or autodiff (JAX's own transpose)")
     ap.add_argument("--json", default=None)
     args = ap.parse_args(argv)
@@ -84,13 +84,14 @@ def main(argv=None):
         ap.error("--pairs takes all and/or neighbor")
 
     dtype = jnp.float64 if args.dtype == "float64" else jnp.float32
-    params = Params(radius=10.0, pair_backward=args.pair_backward)
+    params = Params(radius=10.0)
     states = ensemble_states(params, args.n, 1, seed=0, dtype=dtype)
     wrt = ("gamma_n", "gamma_s", "k_n")
     mask = jnp.asarray(average_mask(record_times(args.steps, args.dt, args.record_every), 0.0, args.dt), dtype)
 
     def prepared(remat):
-        return _prepare(params, states, wrt, args.steps, args.dt, args.record_every, None, "verlet", True, remat, 0.0)
+        return _prepare(params, states, wrt, args.steps, args.dt, args.record_every, None, "verlet", True, remat, 0.0,
+                        args.pair_backward)
 
     def sized_list(pairs):
         if pairs == "all":

@@ -6,12 +6,23 @@ surface and every integrator.  One call gives the force, the dissipated and inje
 the contact statistics, so an integrator never evaluates the pairs twice; XLA drops what a caller ignores.
 
 The parts: the contact law (:mod:`sphere_md.laws`), the walls (:mod:`sphere_md.boundaries`), the pair loops
-(:mod:`sphere_md.pair_loops`, :mod:`sphere_md.neighbors`, :mod:`sphere_md.pair_gradient`), spin and wall friction
-(:mod:`sphere_md.rotation`); :func:`interactions` chooses the loop and adds gravity.
+(:mod:`sphere_md.pair_loops`, :mod:`sphere_md.neighbors`, :mod:`sphere_md.pair_gradient`) behind the pair sources
+(:mod:`sphere_md.pair_sources`: :class:`AllPairs`, :class:`VerletList`), spin and wall friction
+(:mod:`sphere_md.rotation`).  A :class:`ForceModel` composes a pair source with the rest (jax-md's ``(init,
+apply)`` shape; its state is the source's, the neighbor list):
+
+    forces = ForceModel(VerletList())                  # or ForceModel(AllPairs(backward="blocked")), ...
+    state = forces.init(neighbors, pos, active, diameter, mass, params)   # None for all pairs
+    inter, state = forces.apply(state, pos, vel, active, diameter, mass, params, t)
+
+The integrators are built over one (:mod:`sphere_md.integrators`); :func:`interactions` is one evaluation with
+the source its ``neighbors`` argument implies.  The surface, the walls and the contact law are the Params' (its
+static choices over its traced leaves, so they are read from the ``params`` of each call).
 """
 
 from __future__ import annotations
 
+import dataclasses
 from typing import NamedTuple
 
 import jax.numpy as jnp
@@ -19,9 +30,9 @@ import jax.numpy as jnp
 from sphere_md import ablations
 from sphere_md.boundaries import listed_wall_terms, outside_band, wall_drive, wall_terms  # noqa: F401  (re-exported)
 from sphere_md.laws import contact_pair_forces, contact_pair_terms, normal_and_shear, pair_constants  # noqa: F401
-from sphere_md.neighbors import neighbor_pairs, pair_table
-from sphere_md.pair_gradient import all_pairs_blocked_backward
+from sphere_md.neighbors import pair_table
 from sphere_md.pair_loops import all_pairs, deepest, no_ablation  # noqa: F401  (re-exported)
+from sphere_md.pair_sources import AllPairs, VerletList, source_for  # noqa: F401  (re-exported)
 from sphere_md.params import Params
 from sphere_md.rotation import wall_friction_terms
 
@@ -93,28 +104,28 @@ def deepest_contact(pos, active, diameter, params: Params, neighbors=None):
     return deepest(ratio, n, rows)
 
 
-def interactions(pos, vel, active, diameter, mass, params: Params, t, neighbors=None, spin=None) -> Interactions:
+def interactions(pos, vel, active, diameter, mass, params: Params, t, neighbors=None, spin=None,
+                 pair_backward: str = "autodiff") -> Interactions:
     """Every force on every disk at one instant (see the module docstring for the laws).
 
-    ``neighbors``: None for the O(N^2) loop over all pairs (:func:`all_pairs`), or a
-    :class:`sphere_md.neighbors.NeighborList` valid at ``pos`` (every pair closer than the largest diameter
-    is in it) for the O(N) loop over its pairs (:func:`sphere_md.neighbors.neighbor_pairs`).  Both give the
+    ``neighbors``: None for the O(N^2) loop over all pairs (:class:`AllPairs`, ``pair_backward`` its reverse-mode
+    rule), or a :class:`sphere_md.neighbors.NeighborList` valid at ``pos`` (every pair closer than the largest
+    diameter is in it) for the O(N) loop over its pairs (:func:`sphere_md.neighbors.neighbor_pairs`).  Both give the
     same outputs up to the round-off of the summation order.
 
     ``spin`` = (omega, v_half, omega_half, xi, dt) for ``Params(spin=True)`` (:mod:`sphere_md.rotation`; needs
     ``neighbors``): adds the contacts' springs and torques and the walls' friction.  (No ablation with spin:
     :func:`sphere_md.validation.validate_params` refuses the pair.)
     """
+    return evaluate(source_for(neighbors, pair_backward), neighbors, pos, vel, active, diameter, mass, params, t, spin)
+
+
+def evaluate(source, neighbors, pos, vel, active, diameter, mass, params: Params, t, spin=None) -> Interactions:
+    """:func:`interactions` over the pair source ``source`` (:mod:`sphere_md.pair_sources`) in its state
+    ``neighbors`` (None or a list valid at ``pos``)."""
     act = active.astype(pos.dtype)
-    if spin is not None and neighbors is None:
-        raise ValueError("the model with spin keeps its tangential springs per neighbor-list pair: pass neighbors")
     frames = params.surface.frame(pos) if ablations.is_per_end(params) else None
-    if neighbors is None and params.pair_backward == "blocked" and frames is None:
-        pair_loop = all_pairs_blocked_backward(pos, vel, active, diameter, mass, params)
-    elif neighbors is None:
-        pair_loop = all_pairs(pos, vel, active, diameter, mass, params, frames)
-    else:
-        pair_loop = neighbor_pairs(pos, vel, active, diameter, mass, params, neighbors, frames, spin)
+    pair_loop = source.pair_loop(neighbors, pos, vel, active, diameter, mass, params, frames, spin)
     f_pair, diss_pair, e_pair, n_contacts, (max_ratio, max_disk), max_pair_power = pair_loop[:6]
     ablation_power, radial_load = pair_loop[6]
     table, f_wall = getattr(neighbors, "table", None), None
@@ -154,3 +165,45 @@ def interactions(pos, vel, active, diameter, mass, params: Params, t, neighbors=
         radial_load=radial_load * act,
         **extra,
     )
+
+
+@dataclasses.dataclass(frozen=True)
+class ForceModel:
+    """The model's forces over one pair source, as ``(init, apply)`` (module docstring).
+
+    pairs   a pair source (:mod:`sphere_md.pair_sources`), or None: then each call takes the source its state
+            implies (:func:`sphere_md.pair_sources.source_for`: all pairs for None, a given list as it is), the
+            default of an integrator used on its own
+
+    The state is the source's: None for all pairs, the :class:`sphere_md.neighbors.NeighborList` for a list.
+    Frozen and hashable: an integrator built over an equal model is the same static object (one compilation).
+    """
+
+    pairs: AllPairs | VerletList | None = None
+
+    def source(self, state):
+        return source_for(state) if self.pairs is None else self.pairs
+
+    def init(self, neighbors=None, pos=None, active=None, diameter=None, mass=None, params: Params | None = None):
+        """The model's state at ``pos``: None with all pairs; for the Verlet list the list given (from
+        :func:`sphere_md.neighbors.allocate`) built there with its pair tables, the structure :meth:`apply` keeps
+        (the run loop builds it so at each chunk's start).  Without ``pos`` the state is the one given."""
+        if pos is None:
+            if isinstance(self.pairs, VerletList) and neighbors is None:
+                raise ValueError("the neighbor-list source needs its list: pass neighbors "
+                                 "(sphere_md.neighbors.allocate)")
+            return neighbors
+        return self.source(neighbors).init(neighbors, pos, active, diameter, mass, params)
+
+    def update(self, state, pos, active, diameter, mass, params: Params):
+        """The state made valid for an evaluation at ``pos`` (a list refreshed there; nothing for all pairs)."""
+        return self.source(state).update(state, pos, active, diameter, mass, params)
+
+    def evaluate(self, state, pos, vel, active, diameter, mass, params: Params, t, spin=None) -> Interactions:
+        """The :class:`Interactions` at ``pos`` with ``state`` as it is (valid there)."""
+        return evaluate(self.source(state), state, pos, vel, active, diameter, mass, params, t, spin)
+
+    def apply(self, state, pos, vel, active, diameter, mass, params: Params, t, spin=None):
+        """(the :class:`Interactions` at ``pos``, the state used): :meth:`update` there, then :meth:`evaluate`."""
+        state = self.update(state, pos, active, diameter, mass, params)
+        return self.evaluate(state, pos, vel, active, diameter, mass, params, t, spin), state

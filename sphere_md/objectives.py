@@ -21,6 +21,7 @@ from sphere_md import neighbors as nl
 from sphere_md import records
 from sphere_md.initial import bidisperse_diameters_for, random_state
 from sphere_md.observables import kinetic_energy
+from sphere_md.pair_sources import AllPairs
 from sphere_md.params import LEAF_NAMES, Params
 from sphere_md.run_config import ADJOINT_MODES, DEFAULT_SKIN
 from sphere_md.simulation import FAULTS, initial_carry, resolve_pairs, scan_records, until_fits
@@ -108,13 +109,15 @@ def _stop(tree):
 
 
 def _ke_series(x, params: Params, state: State, nbrs, dt, t0, *, wrt, integrator, n_records, record_every,
-               window_records, guards, remat, stop_step):
+               window_records, guards, remat, stop_step, pair_backward="autodiff"):
     """KE at t_0 .. t_{n_records} of one trajectory (n_records + 1,), its (fault, step, disk) triple, and the
-    final neighbor list (None with all pairs; its ``overflow`` flag says whether the run must be redone)."""
+    final neighbor list (None with all pairs; its ``overflow`` flag says whether the run must be redone).
+    ``pair_backward``: the reverse-mode rule of the all-pairs source (:class:`sphere_md.pair_sources.AllPairs`)."""
     params = _with_leaves(params, wrt, x)
-    carry = initial_carry(state, params, integrator, t0, neighbors=nbrs)
+    pairs = AllPairs(pair_backward) if nbrs is None else None
+    carry = initial_carry(state, params, integrator, t0, neighbors=nbrs, pairs=pairs)
     options = dict(integrator=integrator, record_every=record_every, guards=guards, remat=remat,
-                   axis_name=None if nbrs is None else _REPLICA_AXIS, stop_step=jnp.asarray(stop_step))
+                   axis_name=None if nbrs is None else _REPLICA_AXIS, stop_step=jnp.asarray(stop_step), pairs=pairs)
     t0 = jnp.asarray(t0, dt.dtype)
     pieces = [kinetic_energy(state)[None]]
     if window_records is None or window_records >= n_records:
@@ -135,7 +138,8 @@ def _ke_series(x, params: Params, state: State, nbrs, dt, t0, *, wrt, integrator
     return jnp.concatenate(pieces), (carry.fault, carry.fault_step, carry.fault_disk), carry.neighbors
 
 
-_STATIC = ("wrt", "integrator", "n_records", "record_every", "window_records", "guards", "remat", "stop_step")
+_STATIC = ("wrt", "integrator", "n_records", "record_every", "window_records", "guards", "remat", "stop_step",
+           "pair_backward")
 
 
 @functools.partial(jax.jit, static_argnames=_STATIC + ("mode", "with_gradient"))
@@ -145,7 +149,7 @@ def _objective_batch(x, params, states, nbrs, dt, t0, mask, *, mode, with_gradie
 
     if mode == "forward":
         # jvp is not defined for the custom VJP of the blocked all-pairs backward (sphere_md.pair_gradient)
-        params = params.replace(pair_backward="autodiff")
+        static = dict(static, pair_backward="autodiff")
 
     def one(state, nb):
         def objective(x_):
@@ -168,7 +172,7 @@ def _objective_batch(x, params, states, nbrs, dt, t0, mask, *, mode, with_gradie
 @functools.partial(jax.jit, static_argnames=_STATIC)
 def _series_jacobian_batch(x, params, states, nbrs, dt, t0, **static):
     """Per replica: KE series (K, T), its forward-mode Jacobian d KE(t_k) / d x (K, T, len(wrt)), faults, lists."""
-    params = params.replace(pair_backward="autodiff")  # forward mode: JAX's own derivative of the pair loop
+    static = dict(static, pair_backward="autodiff")  # forward mode: JAX's own derivative of the pair loop
 
     def one(state, nb):
         def with_value(x_):
@@ -210,7 +214,7 @@ def _until_fits(run, nbrs, params: Params, states: State):
 
 
 def _prepare(params: Params, states: State, wrt, steps, dt, record_every, window, integrator, guards, remat,
-             t0):
+             t0, pair_backward: str = "autodiff"):
     wrt = check_wrt(wrt)
     if steps < 1 or record_every < 1:
         raise ValueError(f"steps ({steps}) must be >= 1 (nothing to average otherwise) and record_every "
@@ -227,7 +231,8 @@ def _prepare(params: Params, states: State, wrt, steps, dt, record_every, window
             raise ValueError(f"window = {window:g} must be a positive multiple of record_every * dt = {per_record:g}")
     x = jnp.stack([jnp.asarray(getattr(params, name), dtype) for name in wrt])
     static = dict(wrt=wrt, integrator=integrator, n_records=n_records, record_every=record_every,
-                  window_records=window_records, guards=guards, remat=remat, stop_step=steps)
+                  window_records=window_records, guards=guards, remat=remat, stop_step=steps,
+                  pair_backward=AllPairs(pair_backward).backward)
     return x, params, static, jnp.asarray(dt, dtype), jnp.asarray(t0, dtype)
 
 

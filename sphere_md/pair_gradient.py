@@ -1,12 +1,12 @@
-"""A memory-lean reverse-mode derivative of the all-pairs loop (``Params(pair_backward="blocked")``).
+"""A memory-lean reverse-mode derivative of the all-pairs loop (``AllPairs(backward="blocked")``).
 
 JAX's own transpose of :func:`sphere_md.pair_loops.all_pairs` keeps every (N, N) and (N, N, 3) intermediate of
 the contact law (geometry, unit vectors, forces, masks) until the backward pass of that step: at N = 100 in
 float64 about 4.5 MiB per step, three times the whole forward run.  This module gives the same loop a
 ``jax.custom_vjp``:
 
-  forward   exactly :func:`sphere_md.pair_loops.all_pairs` (same values, bit for bit); it saves only its inputs
-            (positions, velocities, diameters, masses, Params: O(N));
+  forward   exactly :func:`sphere_md.pair_loops.all_pairs` (the same function: bit for bit under XLA's default CPU
+            pipeline); it saves only its inputs (positions, velocities, diameters, masses, Params: O(N));
   backward  the pullback of the same law, recomputed in ``blocks`` chunks of the N (N - 1) / 2 unordered
             pairs i < j (a ``lax.scan`` over chunks of C = ceil(N (N - 1) / 2 / blocks) pairs; each pair is
             evaluated once for both disks with :func:`sphere_md.laws.contact_pair_forces`, half the work of
@@ -29,7 +29,7 @@ docs/results/sensitivity.md).
 Outputs without a derivative here: the contact count and the deepest pair's disk (integers), and the two
 diagnostics max_overlap_ratio and max_pair_power (the guard's threshold and the ablation monitor: a max over
 pairs, piecewise; the objective of :mod:`sphere_md.sensitivity` never depends on them).  Their cotangents are
-ignored, so a derivative of those two diagnostics through this loop is zero; use ``pair_backward="autodiff"``
+ignored, so a derivative of those two diagnostics through this loop is zero; use ``AllPairs(backward="autodiff")``
 to differentiate them.  Forward mode (jvp, jacfwd) is not defined for a custom VJP: use "autodiff" there
 (:func:`sphere_md.sensitivity.sensitivity` does so for ``mode="forward"``).  The frame-difference ablation
 keeps JAX's transpose (its law is not the default one).

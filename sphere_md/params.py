@@ -22,7 +22,6 @@ from sphere_md.surfaces import SURFACES, Surface
 CONTACT_LAWS = tuple(CONTACT_LAW_OBJECTS)
 ABLATIONS = ("none", "no-connection", "frame-difference", "radial-to-tangential", "norm-kept-projection",
              "coordinate-normal", "coordinate-normal-transported")
-PAIR_BACKWARDS = ("autodiff", "blocked")
 
 
 @dataclass
@@ -53,10 +52,9 @@ class Params:
       contact_law   "linear" (the paper's simplified Hertz, force K_n delta) or "hertz" (K_n delta^(3/2))
       ablation      "none", or one of the mistakes of physics.md section 3 (science only; sphere_md.ablations)
       spin          disk spin and tangential contact history (sphere_md.rotation): off = the paper's model
-      pair_backward how reverse mode differentiates the all-pairs loop: "autodiff" (JAX's own transpose; it
-                    keeps every (N, N) intermediate of a step, and forward mode works) or "blocked"
-                    (sphere_md.pair_gradient: a custom VJP that recomputes the law in chunks of pairs, O(N^2 / blocks)
-                    memory; reverse mode only).  Forces and trajectories are the same either way.
+
+    How the pair loop is differentiated is not the model's: it is the pair source's
+    (:class:`sphere_md.pair_sources.AllPairs` ``backward``), chosen by :class:`sphere_md.Adjoint`.
     """
 
     radius: jnp.ndarray = 10.0
@@ -77,7 +75,6 @@ class Params:
     contact_law: str = static_field(default="linear")
     ablation: str = static_field(default="none")
     spin: bool = static_field(default=False)
-    pair_backward: str = static_field(default="autodiff")
 
     def __post_init__(self):
         # flat is the strip by its earlier name, and the two fields always agree: flat=None (the default) takes

@@ -22,7 +22,7 @@ from sphere_md import records
 from sphere_md.inputs import InputError, check_int, check_range
 from sphere_md.integrators import Integrator, get_integrator
 from sphere_md.integrators import available as available_integrators
-from sphere_md.params import PAIR_BACKWARDS
+from sphere_md.pair_sources import PAIR_BACKWARDS
 from sphere_md.validation import validate_run_options
 
 PAIRS = ("auto", "all", "neighbor")

@@ -20,7 +20,7 @@ from sphere_md import neighbors as nl
 from sphere_md import rotation
 from sphere_md import series as series_table
 from sphere_md._pytree import dataclass
-from sphere_md.forces import deepest_contact, interactions, outside_band
+from sphere_md.forces import AllPairs, ForceModel, VerletList, deepest_contact, outside_band
 from sphere_md.integrators import get_integrator
 from sphere_md.integrators.base import positions_of
 from sphere_md.observables import angular_momentum_z, kinetic_energy, kinetic_energy_rotation
@@ -93,28 +93,56 @@ def _neighbor_fields(neighbors, dtype):
     return neighbors.capacities.as_array(), jnp.asarray(neighbors.skin, dtype)
 
 
-def initial_carry(state: State, params: Params, integrator: str, t0=0.0, step0=0, neighbors=None) -> SimCarry:
+def run_forces(neighbors, pairs=None, axis_name=None) -> ForceModel:
+    """The force model of a run whose carry holds ``neighbors``: with a list, the Verlet list refreshed at every
+    force evaluation (the members of the vmapped axis ``axis_name`` rebuilding together); without one, the
+    all-pairs source ``pairs`` (default :class:`AllPairs`, JAX's own backward)."""
+    if neighbors is not None:
+        if pairs is not None and not isinstance(pairs, VerletList):
+            raise ValueError(f"a run with a neighbor list takes its pairs from it, not from {pairs!r}")
+        return ForceModel(VerletList(refresh=True, axis_name=axis_name))
+    if pairs is not None and not isinstance(pairs, AllPairs):
+        raise ValueError(f"the pair source {pairs!r} needs a neighbor list in the carry")
+    return ForceModel(AllPairs() if pairs is None else pairs)
+
+
+def run_integrator(integrator, neighbors, pairs=None, axis_name=None):
+    """The integrator ``integrator`` (a name or an Integrator) over the run's force model (:func:`run_forces`).
+    An integrator of one's own without a factory cannot be given the refreshed list: refused with one line."""
+    integ = get_integrator(integrator)
+    if integ.factory is None and neighbors is not None:
+        raise ValueError(f"the integrator {integ.name!r} has no factory over a force model (Integrator.factory), so "
+                         "it cannot refresh the neighbor list: run it with pairs='all' or give it a factory")
+    return integ.over(run_forces(neighbors, pairs, axis_name))
+
+
+def initial_carry(state: State, params: Params, integrator: str, t0=0.0, step0=0, neighbors=None,
+                  pairs=None) -> SimCarry:
     """The carry at the start of a run (zero dissipated and injected work).
 
     ``neighbors``: a :class:`sphere_md.neighbors.NeighborList` valid at ``state`` (from
-    :func:`sphere_md.neighbors.allocate`) to run with the O(N) pair loop, or None for all pairs.
+    :func:`sphere_md.neighbors.allocate`) to run with the O(N) pair loop, or None for all pairs (the source
+    ``pairs``, :func:`run_forces`).
     """
     dtype = state.theta.dtype
     zero = jnp.zeros((), dtype)
     kwargs = {} if neighbors is None else {"neighbors": neighbors}
     capacity, skin = _neighbor_fields(neighbors, dtype)
-    return SimCarry(get_integrator(integrator).init(state, params, jnp.asarray(t0, dtype), **kwargs),
+    integ = run_integrator(integrator, neighbors, pairs)
+    return SimCarry(integ.init(state, params, jnp.asarray(t0, dtype), **kwargs),
                     jnp.asarray(step0, jnp.int64 if jax.config.jax_enable_x64 else jnp.int32),
                     KahanSum(zero, zero), KahanSum(zero, zero), KahanSum(zero, zero),
                     jnp.zeros((), jnp.int32), jnp.full((), -1, jnp.int32), jnp.full((), -1, jnp.int32),
                     capacity, skin, neighbors)
 
 
-def observe(carry: SimCarry, params: Params, t, integrator: str, trajectory: bool = False) -> dict:
-    """The recorded quantities at the carry's current state (one extra force evaluation, per record)."""
+def observe(carry: SimCarry, params: Params, t, integrator: str, trajectory: bool = False, pairs=None) -> dict:
+    """The recorded quantities at the carry's current state (one extra force evaluation, per record, with the
+    run's force model as it is: its list is valid there)."""
     state = get_integrator(integrator).to_state(carry.integrator, params)
     pos_vel = _embedded(state, params)
-    inter = interactions(*pos_vel, state.active, state.diameter, state.mass, params, t, carry.neighbors)
+    inter = run_forces(carry.neighbors, pairs).evaluate(carry.neighbors, *pos_vel, state.active, state.diameter,
+                                                        state.mass, params, t)
     ke = kinetic_energy(state)
     l_z = angular_momentum_z(state, params)
     extra = {}
@@ -206,7 +234,7 @@ def _per_disk_leaves(tree, n):
 
 def scan_records(carry: SimCarry, params: Params, dt, t_start, *, integrator: str, n_records: int,
             record_every: int, trajectory: bool = False, guards: bool = True, remat: bool = False,
-            axis_name=None, stop_step=None):
+            axis_name=None, stop_step=None, pairs=None):
     """Advance ``n_records * record_every`` steps from ``carry``; return the new carry and the records.
 
     Pure and unjitted (differentiate it, vmap it, or jit it: :func:`advance` is its jitted form).
@@ -216,6 +244,8 @@ def scan_records(carry: SimCarry, params: Params, dt, t_start, *, integrator: st
     ``remat=True`` (static) wraps each step and each record in ``jax.checkpoint`` (nested remat): reverse mode
     then stores one carry per record plus one per step of the record being differentiated, not every step's
     intermediates, at the price of recomputing each step's forward twice.  Values are unchanged.
+    ``pairs`` (static): the all-pairs source of a run without a list (:func:`run_forces`; the sensitivity's
+    blocked backward).  The integrator is run over the run's force model (:func:`run_integrator`).
     With a neighbor list in the carry (``carry.neighbors``) the list is rebuilt at the start and updated at
     every step's force evaluation (module docstring); its ``overflow`` flag in the returned carry
     says whether the chunk must be redone with a larger list.  ``axis_name`` (static): the name of the vmapped
@@ -225,7 +255,7 @@ def scan_records(carry: SimCarry, params: Params, dt, t_start, *, integrator: st
     multiple of ``record_every`` closes a shorter interval at ``stop_step`` with the same compiled program
     (sphere_md.records).  The neighbor list alone is not held back: after the run's end nothing steps with it.
     """
-    integ = get_integrator(integrator)
+    integ = run_integrator(integrator, carry.neighbors, pairs, axis_name)
 
     def one_step(c: SimCarry, _):
         t = t_start + c.step * dt
@@ -233,14 +263,9 @@ def scan_records(carry: SimCarry, params: Params, dt, t_start, *, integrator: st
         if nbrs is None:
             icarry, info = integ.step(c.integrator, params, t, dt)
         else:
-            state = integ.to_state(c.integrator, params)
-            statics = (state.diameter, state.mass)
-
-            def refresh(pos):
-                # at the step's force evaluation: the list is valid there by construction (sphere_md.neighbors)
-                return nl.update(nbrs, pos, state.active, params, axis_name, statics=statics)
-
-            icarry, info = integ.step(c.integrator, params, t, dt, neighbors=refresh)
+            # the force model refreshes the list at the step's force evaluation: valid there by construction
+            # (sphere_md.neighbors)
+            icarry, info = integ.step(c.integrator, params, t, dt, neighbors=nbrs)
             nbrs = info.neighbors
         new = SimCarry(icarry, c.step + 1, c.dissipated.add(info.dissipated_work),
                        c.injected.add(info.injected_work + info.ablation_work), c.ablation.add(info.ablation_work),
@@ -290,7 +315,7 @@ def scan_records(carry: SimCarry, params: Params, dt, t_start, *, integrator: st
 
     def one_record(c: SimCarry, _):
         c, _ = jax.lax.scan(one_step, c, None, length=record_every)
-        return c, observe(c, params, t_start + c.step * dt, integrator, trajectory)
+        return c, observe(c, params, t_start + c.step * dt, integrator, trajectory, pairs)
 
     if remat:
         one_record = jax.checkpoint(one_record)
@@ -317,7 +342,7 @@ BARRIER_COMPILER_OPTIONS = {"xla_disable_hlo_passes": "cse_barrier_expander"}
 @functools.cache
 def _advance_for(backend: str):
     return jax.jit(scan_records, static_argnames=("integrator", "n_records", "record_every", "trajectory", "guards",
-                                                  "remat", "axis_name"),
+                                                  "remat", "axis_name", "pairs"),
                    compiler_options=BARRIER_COMPILER_OPTIONS if backend == "cpu" else None)
 
 

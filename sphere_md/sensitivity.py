@@ -186,7 +186,7 @@ def sensitivity(params: Params, state_or_states=None, wrt=DEFAULT_WRT, *, steps:
     ``result.options["pairs"]``).  The derivative is that of the same discrete map either way (the list's
     integer indices carry no derivative); with the list, a forward run (objective only) first sizes it, redone
     with a larger list after an overflow, and the derivative run is redone likewise if its list overflows.
-    ``pair_backward``: how reverse mode differentiates the all-pairs loop (:class:`sphere_md.params.Params`):
+    ``pair_backward``: how reverse mode differentiates the all-pairs loop (:class:`sphere_md.pair_sources.AllPairs`):
     "blocked" (the chunked custom VJP of :mod:`sphere_md.pair_gradient`, ~1.7x less memory) or "autodiff";
     forward mode and the neighbor list always use JAX's own derivative.  The values are the same either way.
     ``config``: the run options (steps, dt, record_every, integrator, t0, guards, pairs, skin) as one
@@ -204,8 +204,6 @@ def sensitivity(params: Params, state_or_states=None, wrt=DEFAULT_WRT, *, steps:
     t0, guards, pairs, skin = config.t0, config.guards, config.pairs, config.skin
     adjoint = adjoint_of(adjoint, mode=mode, remat=remat, window=window, pair_backward=pair_backward)
     mode, remat, window, pair_backward = adjoint.mode, adjoint.remat, adjoint.window, adjoint.pair_backward
-    # the all-pairs loop reads its backward rule from the model's static choices (sphere_md.forces)
-    params = params.replace(pair_backward=pair_backward)
     if state_or_states is None:
         if n is None:
             raise ValueError("give the initial states or the number of disks n")
@@ -213,8 +211,9 @@ def sensitivity(params: Params, state_or_states=None, wrt=DEFAULT_WRT, *, steps:
                                  dtype=dtype)
     else:
         states = as_ensemble(state_or_states)
+    # the all-pairs source's backward rule (sphere_md.pair_sources.AllPairs; forward mode keeps JAX's own)
     x, p, static, dt_arr, t0_arr = _prepare(params, states, wrt, steps, dt, record_every, window, integrator,
-                                            guards, remat, t0)
+                                            guards, remat, t0, pair_backward)
     times = record_times(steps, dt, record_every, t0)
     mask = jnp.asarray(average_mask(times, average_from, dt, record_every), states.theta.dtype)
 

@@ -23,7 +23,6 @@ from sphere_md.inputs import InputError, _number, check_int, check_range  # noqa
 from sphere_md.params import (
     ABLATIONS,
     CONTACT_LAWS,
-    PAIR_BACKWARDS,
     Params,
     contact_time,
     pair_contact_time,
@@ -52,8 +51,6 @@ def validate_params(params: Params) -> Params:
     if params.ablation != "none" and params.spin:
         raise InputError(f"the ablation {params.ablation!r} is a mistake of the paper's model, which has no spin: "
                          "drop --spin or use --ablation none")
-    if params.pair_backward not in PAIR_BACKWARDS:
-        raise InputError(f"pair_backward must be one of {', '.join(PAIR_BACKWARDS)}, got {params.pair_backward!r}")
     lat = math.radians(lat_deg)
     width = 2 * radius * lat
     surface = params.surface

@@ -23,7 +23,8 @@ LAYERS = [
     {"rotation", "ablations", "laws", "boundaries", "observables", "energy", "initial", "validation"},
     # 4 pair loops and their lists
     {"pair_loops", "neighbors", "neighbors.constants", "neighbors.compaction", "neighbors.cells", "neighbors.tables",
-     "neighbors.verlet_list", "neighbors.allocation", "neighbors.pair_loop", "pair_gradient", "capacities"},
+     "neighbors.verlet_list", "neighbors.allocation", "neighbors.pair_loop", "pair_gradient", "capacities",
+     "pair_sources"},
     # 5 the force model
     {"forces"},
     # 6 integrators

@@ -1,35 +1,41 @@
-"""The one stepping interface every integrator implements (jax-md style: pure init/step functions).
+"""The one stepping interface every integrator implements (jax-md style: pure functions built over the forces).
 
-An :class:`Integrator` is a named triple of pure functions over an integrator-specific carry (a pytree):
+An integrator is made by a factory over a force model (:class:`sphere_md.forces.ForceModel`, which owns the pair
+source and its state, the neighbor list), as jax-md's ``nve(force_fn, shift_fn, dt)`` is over its force:
 
-    carry = init(state, params, t, neighbors=None)      # from a State at time t
-    carry, info = step(carry, params, t, dt, neighbors=None)   # advance t -> t + dt
-    state = to_state(carry, params)                     # back to a State (theta, phi, v_theta, v_phi)
-    pos = positions(carry, params)                      # embedded positions (N, 3), for the neighbor list
+    integrator = verlet.velocity_verlet(ForceModel(VerletList()))     # or get_integrator("verlet", forces)
+    carry = integrator.init(state, params, t, neighbors=None)          # from a State at time t
+    carry, info = integrator.step(carry, params, t, dt, neighbors=None) # advance t -> t + dt
+    state = integrator.to_state(carry, params)                         # back to (theta, phi, v_theta, v_phi)
+    pos = integrator.positions(carry, params)                          # embedded positions (N, 3)
 
-``neighbors`` is None (all pairs), a :class:`sphere_md.neighbors.NeighborList` that the caller keeps valid for
-the step's force evaluation, or a refresh function ``pos -> NeighborList`` (the run loop's: it updates the list
-at the positions it is given, :func:`sphere_md.neighbors.update`).  ``step`` calls a refresh function at the
-positions (N, 3) of its force evaluation (:func:`resolve_neighbors`) and returns the list it got in
-``info.neighbors``; either way the list goes to :func:`sphere_md.forces.interactions` unchanged.
-``positions`` is optional (default: through ``to_state`` and the embedding).
+``neighbors`` is the force model's state: None (all pairs) or a :class:`sphere_md.neighbors.NeighborList`.  The
+step hands it to the model at the positions of its force evaluation (after Verlet's drift, at Gear's predicted
+positions: :meth:`sphere_md.forces.ForceModel.apply`), which refreshes it there when its source says so (the run
+loop's :class:`sphere_md.pair_sources.VerletList`), and returns the state it used in ``info.neighbors``.  Over the
+default model (``ForceModel()``) a list is used as given and must be valid at the evaluation.
+``positions`` is optional (default: through ``to_state`` and the embedding).  ``factory`` (forces -> Integrator)
+lets a driver rebuild the integrator over its own force model (:meth:`Integrator.over`): the run loop's neighbor
+list, the sensitivity's all-pairs backward; an integrator without one is used as it is.
 
 ``info`` is a :class:`StepInfo`: the work done by the dissipative forces, by the driven wall and by an
 ablation (its extra force power and the KE of its velocity rewrites, :mod:`sphere_md.ablations`) during the
 step (integrated with the same quadrature the scheme uses for the forces, from the forces' own power, never
 inferred from the energy change) and the :class:`sphere_md.forces.Interactions` of the step's last force
-evaluation (used by the run-time guards), and the neighbor list the step's force evaluation used when it was
-given a refresh function (else None).  The simulation loop treats all integrators alike.
+evaluation (used by the run-time guards), and the force model's state after the step.  The simulation loop
+treats all integrators alike.
 """
 
 from __future__ import annotations
 
+import dataclasses
+import functools
 from collections.abc import Callable
 from typing import Any, NamedTuple
 
 import jax.numpy as jnp
 
-from sphere_md.forces import Interactions
+from sphere_md.forces import ForceModel, Interactions
 
 
 class StepInfo(NamedTuple):
@@ -40,13 +46,16 @@ class StepInfo(NamedTuple):
     ablation_work: Any = 0.0      # the energy an ablation put in during the step (sphere_md.ablations) [m g d]
 
 
-def resolve_neighbors(neighbors, positions):
-    """The neighbor list for a force evaluation at ``positions``: ``neighbors(positions())`` for a refresh function,
-    else ``neighbors`` itself (None or a list).  ``positions`` is a thunk giving the (N, 3) positions, so that an
-    integrator that has them only inside its force evaluation computes them only when they are needed."""
-    if callable(neighbors):
-        return neighbors(positions())
-    return neighbors
+@dataclasses.dataclass(frozen=True)
+class Bound:
+    """``function`` with ``forces=`` fixed: an integrator function over one force model.  Equal (and hashed) by its
+    two fields, so integrators built over equal models are equal static arguments (one compiled program)."""
+
+    function: Callable
+    forces: ForceModel
+
+    def __call__(self, *args, **kwargs):
+        return self.function(*args, forces=self.forces, **kwargs)
 
 
 class Integrator(NamedTuple):
@@ -55,6 +64,11 @@ class Integrator(NamedTuple):
     step: Callable
     to_state: Callable
     positions: Callable | None = None
+    factory: Callable | None = None     # forces -> the same scheme over that ForceModel
+
+    def over(self, forces: ForceModel) -> Integrator:
+        """This scheme over the force model ``forces`` (itself when it has no factory)."""
+        return self if self.factory is None else self.factory(forces)
 
 
 def positions_of(integrator: Integrator, carry, params):
@@ -69,11 +83,18 @@ _REGISTRY: dict[str, Callable[[], Integrator]] = {}
 
 
 def register(name: str):
-    """Register an integrator factory under ``name`` (the value of ``--integrator``)."""
+    """Register an integrator factory ``forces -> Integrator`` under ``name`` (the value of ``--integrator``); the
+    registered function takes an optional ForceModel (default ``ForceModel()``) and is cached, so equal models give
+    the same object."""
 
     def decorate(factory):
-        _REGISTRY[name] = factory
-        return factory
+        @functools.cache
+        @functools.wraps(factory)
+        def build(forces: ForceModel | None = None) -> Integrator:
+            return factory(ForceModel() if forces is None else forces)._replace(factory=build)
+
+        _REGISTRY[name] = build
+        return build
 
     return decorate
 
@@ -82,15 +103,16 @@ def available() -> tuple[str, ...]:
     return tuple(sorted(_REGISTRY))
 
 
-def get_integrator(name_or_integrator) -> Integrator:
-    """The integrator called ``name`` (a registered one), or the :class:`Integrator` given itself (yours: any
-    ``init``, ``step``, ``to_state`` of this interface); raises ValueError naming the allowed choices.
+def get_integrator(name_or_integrator, forces: ForceModel | None = None) -> Integrator:
+    """The integrator called ``name`` (a registered one) over ``forces`` (default ``ForceModel()``), or the
+    :class:`Integrator` given (yours: any ``init``, ``step``, ``to_state`` of this interface; over ``forces``
+    through its factory when both are given); raises ValueError naming the allowed choices.
 
     The drivers resolve a name once, at the boundary (:class:`sphere_md.RunConfig`), and hand the compiled code
     the object (a static argument: its functions are module-level, so equal objects share one program)."""
     if isinstance(name_or_integrator, Integrator):
-        return name_or_integrator
+        return name_or_integrator if forces is None else name_or_integrator.over(forces)
     if name_or_integrator not in _REGISTRY:
         raise ValueError(f"integrator must be one of {', '.join(available())} or an Integrator, "
                          f"got {name_or_integrator!r}")
-    return _REGISTRY[name_or_integrator]()
+    return _REGISTRY[name_or_integrator](forces)

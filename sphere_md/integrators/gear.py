@@ -59,6 +59,7 @@ Units: m = g = d = 1; angles in rad, time in sqrt(d/g), forces in m g, accelerat
 
 from __future__ import annotations
 
+import functools
 import math
 
 import jax
@@ -67,8 +68,8 @@ import jax.numpy as jnp
 from sphere_md._pytree import dataclass
 from sphere_md.ablations import ablation_of
 from sphere_md.backend import safe_norm
-from sphere_md.forces import interactions
-from sphere_md.integrators.base import Integrator, StepInfo, register, resolve_neighbors
+from sphere_md.forces import ForceModel
+from sphere_md.integrators.base import Bound, Integrator, StepInfo, register
 from sphere_md.params import Params, contact_time
 from sphere_md.state import State
 
@@ -98,17 +99,17 @@ class GearCarry:
     ablation_power: jnp.ndarray       # an ablation's injected power at the last force call (0 without one)
 
 
-def _neighbor_kwargs(neighbors):
-    """``neighbors=`` for :func:`sphere_md.forces.interactions` only when a list is given (None = all pairs)."""
-    return {} if neighbors is None else {"neighbors": neighbors}
+# The force model of the module's own functions: all pairs, or a list given valid at the evaluation.
+DEFAULT_FORCES = ForceModel()
 
 
-def coordinate_acceleration(q, q_dot, active, diameter, mass, params: Params, t, neighbors=None):
+def coordinate_acceleration(q, q_dot, active, diameter, mass, params: Params, t, neighbors=None,
+                            forces: ForceModel = DEFAULT_FORCES):
     """q'' of every disk (N, 2) and the :class:`sphere_md.forces.Interactions` at (q, q', t).
 
     Sphere: theta'' = sin cos phi'^2 + F_theta / (m R), phi'' = -2 cot(theta) theta' phi' + F_phi / (m R sin theta)
     (Christoffel terms dropped for the no-connection ablation).  Strip: (x'', y'') = (F_x, F_y) / m.
-    ``neighbors``: a neighbor list for the pair loop (None = all pairs), passed on to the forces.
+    ``neighbors``: the force model's state valid at q (None = all pairs, or a neighbor list), passed to ``forces``.
     With an ablation, the returned interactions' ``force`` and ``ablation_power`` include the integrator's part
     (the radial-to-tangential thrust, the no-connection power; module docstring).
     """
@@ -117,7 +118,7 @@ def coordinate_acceleration(q, q_dot, active, diameter, mass, params: Params, t,
         raise ValueError(f"the {params.ablation} ablation is a velocity rewrite of Verlet's kicks with no "
                          "continuous-time form: Gear cannot carry it (use the verlet integrator)")
     pos, vel, frame = params.surface.from_generalized(q, q_dot)
-    inter = interactions(pos, vel, active, diameter, mass, params, t, **_neighbor_kwargs(neighbors))
+    inter = forces.evaluate(neighbors, pos, vel, active, diameter, mass, params, t)
     surface = params.surface
     if ablation.chord:   # the radial-to-tangential kick's continuous form: a thrust along v
         speed = safe_norm(vel)
@@ -133,16 +134,17 @@ def coordinate_acceleration(q, q_dot, active, diameter, mass, params: Params, t,
     return surface.generalized_acceleration(q, q_dot, inter.force, mass, frame, christoffel), inter
 
 
-@jax.jit
-def _initial_carry(state: State, params: Params, t, neighbors=None) -> GearCarry:
+@functools.partial(jax.jit, static_argnames=("forces",))
+def _initial_carry(state: State, params: Params, t, neighbors=None, forces: ForceModel = DEFAULT_FORCES) -> GearCarry:
     q0, q1 = params.surface.generalized(state.theta, state.phi, state.v_theta, state.v_phi)
     args = (state.active, state.diameter, state.mass, params)
-    q2, inter = coordinate_acceleration(q0, q1, *args, t, neighbors)
+    q2, inter = coordinate_acceleration(q0, q1, *args, t, neighbors, forces)
     h = STARTUP_STEP * contact_time(params).astype(q0.dtype)
 
     def along(s):
         """q'' at time t + s on the second-order Taylor polynomial of the motion."""
-        return coordinate_acceleration(q0 + s * q1 + (s * s / 2) * q2, q1 + s * q2, *args, t + s, neighbors)[0]
+        return coordinate_acceleration(q0 + s * q1 + (s * s / 2) * q2, q1 + s * q2, *args, t + s, neighbors,
+                                       forces)[0]
 
     ahead_behind = jax.vmap(along)(jnp.stack([h, -h]))
     q3 = (ahead_behind[0] - ahead_behind[1]) / (2 * h)
@@ -151,16 +153,16 @@ def _initial_carry(state: State, params: Params, t, neighbors=None) -> GearCarry
                      state.diameter, state.mass, inter.ablation_power)
 
 
-def init(state: State, params: Params, t=0.0, neighbors=None) -> GearCarry:
+def init(state: State, params: Params, t=0.0, neighbors=None, forces: ForceModel = DEFAULT_FORCES) -> GearCarry:
     """The Nordsieck vector at t from a State: q, q' given, q'' from the forces, q''' by a difference, q'''' = 0.
 
-    ``neighbors``: a neighbor list valid at ``state`` (None = all pairs); the start-up difference moves the disks
+    ``neighbors``: the force model's state valid at ``state`` (None = all pairs); the start-up difference moves the disks
     by ~ 1e-3 t_c |v|, far inside any skin, so the same list serves it.
     """
     if not params.surface.gear_coordinates:
         raise ValueError(f"Gear integrates (theta, phi), singular at the poles the surface {params.surface.name!r} "
                          "crosses: use the verlet integrator")
-    return _initial_carry(state, params, jnp.asarray(t, state.theta.dtype), neighbors)
+    return _initial_carry(state, params, jnp.asarray(t, state.theta.dtype), neighbors, forces)
 
 
 def _taylor_matrix(dt, dtype):
@@ -177,12 +179,13 @@ def correction_gains(dt, coefficients=COEFFICIENTS):
     return jnp.stack([c * math.factorial(k) * dt ** (2 - k) / 2 for k, c in enumerate(coefficients)])
 
 
-def step(carry: GearCarry, params: Params, t, dt, neighbors=None, coefficients=COEFFICIENTS):
+def step(carry: GearCarry, params: Params, t, dt, neighbors=None, coefficients=COEFFICIENTS,
+         forces: ForceModel = DEFAULT_FORCES):
     """One predict-evaluate-correct step t -> t + dt (see the module docstring).
 
-    ``neighbors``: None (all pairs), a neighbor list valid at the predicted positions, or a refresh function
-    called there (:mod:`sphere_md.integrators.base`; the list it gives is returned in ``info``), for the step's
-    one force evaluation.
+    ``neighbors``: the force model's state (None = all pairs, or a neighbor list), handed to ``forces`` at the
+    predicted positions for the step's one force evaluation (:mod:`sphere_md.integrators.base`; the state it used
+    is returned in ``info``).
     """
     dtype = carry.derivatives.dtype
     dt = jnp.asarray(dt, dtype)
@@ -192,9 +195,10 @@ def step(carry: GearCarry, params: Params, t, dt, neighbors=None, coefficients=C
     increment = jnp.einsum("j,njd->nd", taylor[0, 1:], carry.derivatives[:, 1:])
     q_predicted = q0 + (increment + carry.position_low)
     # the same embedding as coordinate_acceleration's (computed once: XLA merges the two)
-    neighbors = resolve_neighbors(neighbors, lambda: params.surface.from_generalized(q_predicted, predicted[:, 0])[0])
+    neighbors = forces.update(neighbors, params.surface.from_generalized(q_predicted, predicted[:, 0])[0],
+                              carry.active, carry.diameter, carry.mass, params)
     accel, inter = coordinate_acceleration(q_predicted, predicted[:, 0], carry.active, carry.diameter, carry.mass,
-                                           params, t + dt, neighbors)
+                                           params, t + dt, neighbors, forces)
     error = accel - predicted[:, 1]
     gains = correction_gains(dt, coefficients).astype(dtype)
     higher = predicted + gains[None, 1:, None] * error[:, None, :]
@@ -225,6 +229,6 @@ def positions(carry: GearCarry, params: Params):
 
 
 @register("gear")
-def gear_predictor_corrector() -> Integrator:
-    """The 5-value Gear predictor-corrector on (theta, phi) (``--integrator gear``)."""
-    return Integrator("gear", init, step, to_state, positions)
+def gear_predictor_corrector(forces: ForceModel) -> Integrator:
+    """The 5-value Gear predictor-corrector on (theta, phi) (``--integrator gear``) over the force model ``forces``."""
+    return Integrator("gear", Bound(init, forces), Bound(step, forces), to_state, positions)

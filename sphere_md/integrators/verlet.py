@@ -38,8 +38,8 @@ import jax.numpy as jnp
 from sphere_md import rotation
 from sphere_md._pytree import dataclass
 from sphere_md.ablations import ablation_of, chord_kick
-from sphere_md.forces import interactions
-from sphere_md.integrators.base import Integrator, StepInfo, register, resolve_neighbors
+from sphere_md.forces import ForceModel
+from sphere_md.integrators.base import Bound, Integrator, StepInfo, register
 from sphere_md.params import Params
 from sphere_md.state import State
 from sphere_md.surfaces.sphere import angles_of, frame_of, spherical_frame
@@ -82,18 +82,26 @@ def coordinate_drift(n, v, a, radius, dt):
     return n_new, v_new, a_new
 
 
-def _evaluate(pos, vel, carry, params, t, neighbors, spin=None):
-    return interactions(pos, vel, carry.active, carry.diameter, carry.mass, params, t, neighbors, spin)
+# The force model of the module's own functions: all pairs, or a list given valid at the evaluation.
+DEFAULT_FORCES = ForceModel()
 
 
-def _init_spin(state: State, params: Params, pos, vel, carry, t, neighbors):
+def _evaluate(forces: ForceModel, pos, vel, carry, params, t, neighbors, spin=None):
+    return forces.evaluate(neighbors, pos, vel, carry.active, carry.diameter, carry.mass, params, t, spin)
+
+
+def _apply(forces: ForceModel, pos, vel, carry, params, t, neighbors, spin=None):
+    return forces.apply(neighbors, pos, vel, carry.active, carry.diameter, carry.mass, params, t, spin)
+
+
+def _init_spin(state: State, params: Params, pos, vel, carry, t, neighbors, forces: ForceModel):
     """The SpinCarry at ``state`` (zero spin unless the state has one) and the interactions there."""
     if neighbors is None:
         raise ValueError("Params(spin=True) needs the neighbor list (pairs='neighbor'): the tangential springs "
                          "are kept per pair of its half list")
     omega = jnp.zeros_like(state.theta) if state.omega is None else state.omega
     history = rotation.empty_history(neighbors, pos.dtype)
-    inter = _evaluate(pos, vel, carry, params, t, neighbors, (omega, vel, omega, history.xi, 0.0))
+    inter = _evaluate(forces, pos, vel, carry, params, t, neighbors, (omega, vel, omega, history.xi, 0.0))
     alpha = inter.torque / rotation.moment_of_inertia(state.mass, state.diameter)
     return rotation.SpinCarry(omega, alpha, rotation.ContactHistory(neighbors.pair_i, neighbors.pair_j, inter.spring)), inter
 
@@ -106,10 +114,10 @@ def _history_for(history, neighbors, n):
     return jax.lax.cond(same, lambda: history, lambda: rotation.remap_history(history, neighbors, n))
 
 
-def init(state: State, params: Params, t=0.0, neighbors=None) -> VerletCarry:
+def init(state: State, params: Params, t=0.0, neighbors=None, forces: ForceModel = DEFAULT_FORCES) -> VerletCarry:
     """The carry at ``state``: embedded position and velocity, and the acceleration and powers there.
 
-    ``neighbors``: a neighbor list valid at ``state`` (None = all pairs), passed to the forces.
+    ``neighbors``: the force model's state, valid at ``state`` (None = all pairs, or a neighbor list).
     """
     pos, vel = params.surface.embed(state.theta, state.phi, state.v_theta, state.v_phi)
     zero = jnp.zeros((), pos.dtype)
@@ -117,9 +125,9 @@ def init(state: State, params: Params, t=0.0, neighbors=None) -> VerletCarry:
                         jnp.zeros_like(state.theta))
     spin = None
     if params.spin:
-        spin, inter = _init_spin(state, params, pos, vel, carry, t, neighbors)
+        spin, inter = _init_spin(state, params, pos, vel, carry, t, neighbors, forces)
     else:
-        inter = _evaluate(pos, vel, carry, params, t, neighbors)
+        inter = _evaluate(forces, pos, vel, carry, params, t, neighbors)
     return VerletCarry(pos, vel, inter.force / state.mass[..., None], inter.dissipated_power,
                        inter.injected_power, state.active, state.diameter, state.mass, inter.ablation_power,
                        inter.radial_load, spin)
@@ -140,16 +148,17 @@ def _drift(carry: VerletCarry, v_half, params: Params, dt, omega_half=None):
     return surface.drift(carry.pos, v_half, carry.accel, dt)
 
 
-def step(carry: VerletCarry, params: Params, t, dt, neighbors=None, second_order_velocity: bool = True):
+def step(carry: VerletCarry, params: Params, t, dt, neighbors=None, second_order_velocity: bool = True,
+         forces: ForceModel = DEFAULT_FORCES):
     """One kick-drift-kick step t -> t + dt (module docstring).
 
     ``second_order_velocity=False`` evaluates the velocity-dependent forces at v_half (``"verlet-half"``).
 
-    ``neighbors``: None (all pairs), a neighbor list valid at the positions after the drift, or a refresh
-    function called there (:mod:`sphere_md.integrators.base`; the list it gives is returned in ``info``).
+    ``neighbors``: the force model's state (None = all pairs, or a neighbor list), handed to ``forces`` at the
+    positions after the drift (:mod:`sphere_md.integrators.base`; the state it used is returned in ``info``).
     """
     if params.spin:
-        return _step_spin(carry, params, t, dt, neighbors, second_order_velocity)
+        return _step_spin(carry, params, t, dt, neighbors, second_order_velocity, forces)
     ablation = ablation_of(params)
     chord = ablation.chord
     gained = jnp.zeros((), carry.pos.dtype)          # KE an ablation's velocity rewrites add in this step
@@ -170,8 +179,7 @@ def step(carry: VerletCarry, params: Params, t, dt, neighbors=None, second_order
     # The drift's outputs materialised before the pair loop gathers them (else the drift is fused into the gathers
     # and recomputed per pair slot); see sphere_md.surfaces.sphere.geodesic_drift.
     pos, v_pred, v_half = jax.lax.optimization_barrier((pos, v_pred, v_half))
-    neighbors = resolve_neighbors(neighbors, lambda: pos)
-    inter = _evaluate(pos, v_pred, carry, params, t + dt, neighbors)
+    inter, neighbors = _apply(forces, pos, v_pred, carry, params, t + dt, neighbors)
     accel = inter.force / carry.mass[..., None]
     vel = v_half
     if chord:   # rewrite, then kick: the mirror image of the first half (a symmetric, second-order splitting)
@@ -186,7 +194,8 @@ def step(carry: VerletCarry, params: Params, t, dt, neighbors=None, second_order
     return new, info
 
 
-def _step_spin(carry: VerletCarry, params: Params, t, dt, neighbors, second_order_velocity: bool):
+def _step_spin(carry: VerletCarry, params: Params, t, dt, neighbors, second_order_velocity: bool,
+               forces: ForceModel):
     """The step with spin (:mod:`sphere_md.rotation`): omega kicked like v, the drift about J on the sphere,
     the springs advanced with the half-step slip velocity, their reset energy added to the dissipated work."""
     if neighbors is None:
@@ -198,9 +207,9 @@ def _step_spin(carry: VerletCarry, params: Params, t, dt, neighbors, second_orde
     pos, v_half, accel_old = _drift(carry, v_half, params, dt, omega_half)
     v_pred = v_half + 0.5 * dt * accel_old if second_order_velocity else v_half
     omega_pred = omega_half + 0.5 * dt * spin.alpha if second_order_velocity else omega_half
-    neighbors = resolve_neighbors(neighbors, lambda: pos)
+    neighbors = forces.update(neighbors, pos, carry.active, carry.diameter, carry.mass, params)
     history = _history_for(spin.history, neighbors, carry.pos.shape[0])
-    inter = _evaluate(pos, v_pred, carry, params, t + dt, neighbors,
+    inter = _evaluate(forces, pos, v_pred, carry, params, t + dt, neighbors,
                       (omega_pred, v_half, omega_half, history.xi, dt))
     accel = inter.force / carry.mass[..., None]
     alpha = inter.torque / inertia
@@ -227,16 +236,16 @@ def to_state(carry: VerletCarry, params: Params) -> State:
 
 
 @register("verlet")
-def velocity_verlet() -> Integrator:
-    """The geodesic velocity Verlet integrator (the default)."""
-    return Integrator("verlet", init, step, to_state, positions)
+def velocity_verlet(forces: ForceModel) -> Integrator:
+    """The geodesic velocity Verlet integrator (the default) over the force model ``forces``."""
+    return Integrator("verlet", Bound(init, forces), Bound(step, forces), to_state, positions)
 
 
-def _step_half(carry: VerletCarry, params: Params, t, dt, neighbors=None):
-    return step(carry, params, t, dt, neighbors, second_order_velocity=False)
+def _step_half(carry: VerletCarry, params: Params, t, dt, neighbors=None, forces: ForceModel = DEFAULT_FORCES):
+    return step(carry, params, t, dt, neighbors, second_order_velocity=False, forces=forces)
 
 
 @register("verlet-half")
-def velocity_verlet_half() -> Integrator:
+def velocity_verlet_half(forces: ForceModel) -> Integrator:
     """Velocity Verlet with the dashpots at v_half (LAMMPS's fix nve convention; first order in them)."""
-    return Integrator("verlet-half", init, _step_half, to_state, positions)
+    return Integrator("verlet-half", Bound(init, forces), Bound(_step_half, forces), to_state, positions)
