@@ -5,7 +5,10 @@ below, never one above.  A new module must be placed in LAYERS (the test names i
 """
 
 import ast
+import os
 import pathlib
+import subprocess
+import sys
 
 import pytest
 
@@ -130,3 +133,33 @@ def test_the_checks_can_fail():
     found = [(_target(n.module), id(n) in top) for n in ast.walk(tree) if isinstance(n, ast.ImportFrom)]
     assert found == [("forces", True), ("cli", False)]
     assert LAYER_OF["cli"] > LAYER_OF["forces"]
+
+
+def _dynamic_imports(module: str):
+    """(target module, line) of every ``importlib.import_module("sphere_md....")`` with a literal name in
+    ``module``: the lazy loads (the CLI's studies) are edges of the graph too."""
+    tree = ast.parse(MODULES[module].read_text())
+    for node in ast.walk(tree):
+        if (isinstance(node, ast.Call) and isinstance(node.func, ast.Attribute) and node.func.attr == "import_module"
+                and node.args and isinstance(node.args[0], ast.Constant) and isinstance(node.args[0].value, str)):
+            target = _target(node.args[0].value)
+            if target is not None:
+                yield target, node.lineno
+
+
+def test_dynamic_imports_go_down_the_layers_too():
+    found = {(m, t) for m in MODULES for t, _ in _dynamic_imports(m)}
+    assert ("cli.reproduce", "studies.reproduce") in found and ("cli.reproduce", "studies.report") in found
+    upward = [f"sphere_md.{m} -> sphere_md.{t}" for m, t in found if LAYER_OF[t] > LAYER_OF[m]]
+    assert upward == []
+
+
+def test_building_the_command_line_loads_no_study_machinery():
+    """The parser of every command is built without the studies (scipy.stats, matplotlib: 1.5 s of each start),
+    which `sphere-md reproduce` loads when it runs (sphere_md/cli/reproduce.py)."""
+    heavy = ("scipy.stats", "matplotlib", "sphere_md.studies.reproduce", "sphere_md.studies.report")
+    code = ("import sys; from sphere_md.cli import build_parser; build_parser(); "
+            f"print([m for m in {heavy!r} if m in sys.modules])")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
+                         env={**os.environ, "JAX_PLATFORMS": "cpu"})
+    assert out.stdout.strip() == "[]", out.stdout

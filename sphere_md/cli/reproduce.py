@@ -1,13 +1,20 @@
-"""``sphere-md reproduce``: the paper's experiments, its checks, every claim judged, REPORT.md."""
+"""``sphere-md reproduce``: the paper's experiments, its checks, every claim judged, REPORT.md.
+
+The studies (:mod:`sphere_md.studies.reproduce`, :mod:`sphere_md.studies.report`) are loaded when the command runs,
+not when the parser is built: they bring scipy.stats and matplotlib, 1.5 s of every other command's start
+(``sphere-md run`` measured 6.1 -> 4.6 s warm).  :data:`STUDIES` names them; tests/test_layers.py checks these
+dynamic imports' layers like the static ones, and that building the parser loads neither.
+"""
 
 from __future__ import annotations
 
+import importlib
 import os
 
 from sphere_md.studies import plan
-from sphere_md.studies.report import report_from_dir
-from sphere_md.studies.reproduce import reproduce
 from sphere_md.validation import InputError
+
+STUDIES = ("sphere_md.studies.reproduce", "sphere_md.studies.report")
 
 
 def add_parser(sub):
@@ -38,7 +45,7 @@ def reproduce_command(args) -> int:
     if args.report is not None:
         if not os.path.isdir(args.report):
             raise InputError(f"--report {args.report!r} is not a folder (give a folder that `sphere-md reproduce` wrote)")
-        report_from_dir(args.report)
+        importlib.import_module("sphere_md.studies.report").report_from_dir(args.report)
         print(f"wrote {os.path.join(args.report, 'REPORT.md')} and metrics.json from the files in {args.report}")
         return 0
     if not args.out:
@@ -50,6 +57,6 @@ def reproduce_command(args) -> int:
     if not os.path.isdir(parent):
         raise InputError(f"--out {args.out!r}: its parent folder {parent!r} does not exist")
     grid = args.grid or ("quick" if args.quick else "standard")
-    reproduce(args.out, grid, progress=args.progress)
+    importlib.import_module("sphere_md.studies.reproduce").reproduce(args.out, grid, progress=args.progress)
     print(f"wrote {os.path.join(args.out, 'REPORT.md')} and the figures and data beside it")
     return 0
