@@ -122,12 +122,11 @@ def run_capacities(params: Params, state, skin: float) -> nl.Capacities:
     diameter = np.asarray(state.diameter, np.float64)
     n = int(np.max(np.sum(active, axis=-1), initial=1))
     n_slots = int(active.shape[-1])
-    d_min = float(np.min(np.where(active, diameter, np.inf), initial=np.inf))
     d_max = float(np.max(np.where(active, diameter, 0.0), initial=0.0))
-    if not np.isfinite(d_min) or d_max <= 0:
-        d_min = d_max = 1.0
+    if d_max <= 0:
+        d_max = 1.0
     cutoff = d_max + float(skin) + _max(reach_margin(params, d_max))
-    min_distance = d_min * (1.0 - PACKING_COMPRESSION)
+    min_distance = packing_distance(state)
     contact_skin = nl.CONTACT_FRACTION * float(skin)
 
     row = min(row_bound(cutoff, min_distance), n_slots - 1 if n_slots > 1 else 1)
@@ -171,8 +170,30 @@ def overlap_bound(params: Params, state) -> float:
     return 2 * v * math.sqrt(mass / 2 / _min(params.k_n))
 
 
+def packing_distance(state) -> float:
+    """m = d_min (1 - PACKING_COMPRESSION): the closest two centres may come in the packing the bounds assume [d]."""
+    active = np.asarray(state.active, bool)
+    d_min = float(np.min(np.where(active, np.asarray(state.diameter, np.float64), np.inf), initial=np.inf))
+    return (d_min if np.isfinite(d_min) else 1.0) * (1.0 - PACKING_COMPRESSION)
+
+
+def within_packing(params: Params, pos, state) -> bool:
+    """Whether no two active centres of one system are closer than :func:`packing_distance` (host, a k-d tree on
+    the chord, which is never longer than the geodesic: a pair it does not find is at least that far apart).  Then
+    every bound of :func:`run_capacities` holds at ``pos`` as it does for any pile the run can reach."""
+    active = np.asarray(state.active, bool)
+    if np.ndim(pos) != 2 or np.ndim(params.radius) != 0:
+        return False
+    close = params.surface.host_close_pairs(np.asarray(pos, np.float64)[active], packing_distance(state))
+    return len(close) == 0
+
+
 def allocate(pos, state, params: Params, skin: float):
-    """:func:`sphere_md.neighbors.allocate` at ``pos`` with at least :func:`run_capacities` (the run loop's list:
-    sized once for the pile the run can reach)."""
+    """:func:`sphere_md.neighbors.allocate` at ``pos`` for the run loop: sized once for the pile the run can reach.
+
+    At least :func:`run_capacities`.  One system whose start is :func:`within_packing` is not counted (the bounds
+    hold there: four programs fewer to compile or load); otherwise (an ensemble, or a start packed more densely than
+    the bounds assume) the counts at ``pos`` are taken where they are larger.  Capacities never change a result,
+    only whether a chunk overflows and is redone."""
     return nl.allocate(pos, state.active, state.diameter, params, skin=skin,
-                       minimum=run_capacities(params, state, skin))
+                       minimum=run_capacities(params, state, skin), count=not within_packing(params, pos, state))

@@ -3,6 +3,7 @@ for packings built to break them, and a falling pile's run loop is compiled once
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import os
 import subprocess
@@ -114,6 +115,31 @@ def test_run_capacities_cover_the_start_and_scale_with_n(bidisperse):
     assert large[0].pairs > small[0].pairs and large[0].contacts > small[0].contacts
     assert small[0].contacts <= small[0].pairs <= 100 * small[0].row // 2 + 1
     assert small[0].walls <= 100
+
+
+def test_a_start_within_the_packing_is_not_counted_and_gets_the_same_list():
+    """A placed gas is within the packing the bounds assume, so capacities.allocate skips the start's counts: the
+    list is the one the counted allocation gives (same capacities, same pairs).  Two disks pushed 0.5 d apart (closer
+    than m = 0.8 d) are not, and the start is counted again: the bounds are not trusted past their assumption."""
+    from sphere_md import neighbors as nl
+
+    params = Params(radius=6.0)
+    state = random_state(params, 80, seed=4)
+    pos, _ = params.surface.embed(state.theta, state.phi, state.v_theta, state.v_phi)
+    assert capacities.within_packing(params, pos, state)
+    bounds = capacities.run_capacities(params, state, 0.3)
+    counted = nl.allocate(pos, state.active, state.diameter, params, skin=0.3, minimum=bounds)
+    listed = capacities.allocate(pos, state, params, 0.3)
+    assert listed.capacities == counted.capacities
+    np.testing.assert_array_equal(listed.pair_i, counted.pair_i)
+    np.testing.assert_array_equal(listed.pair_j, counted.pair_j)
+    theta, phi = np.asarray(state.theta).copy(), np.asarray(state.phi).copy()
+    theta[1], phi[1] = theta[0] + 0.5 / 6.0, phi[0]
+    squeezed = dataclasses.replace(state, theta=theta, phi=phi)
+    pos, _ = params.surface.embed(squeezed.theta, squeezed.phi, squeezed.v_theta, squeezed.v_phi)
+    assert not capacities.within_packing(params, pos, squeezed)
+    # an ensemble (a member axis) is always counted
+    assert not capacities.within_packing(params, np.stack([pos, pos]), squeezed)
 
 
 def _run_log(tmp_path, *options):

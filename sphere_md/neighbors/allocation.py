@@ -88,7 +88,8 @@ def allocate(pos, active, diameter, params: Params, skin: float = 0.3, capacity_
              cell_capacity: int | None = None, max_neighbors: int | None = None, max_pairs: int | None = None,
              max_contacts: int | None = None, min_cell_capacity: int = 1, min_neighbors: int = 1, min_pairs: int = 1,
              min_contacts: int = 1, max_walls: int | None = None, min_walls: int = 1,
-             capacities: Capacities | None = None, minimum: Capacities | None = None) -> NeighborList:
+             capacities: Capacities | None = None, minimum: Capacities | None = None,
+             count: bool = True) -> NeighborList:
     """A neighbor list for ``pos`` (host side, not jittable: it picks the static capacities).
 
     pos (N, 3), active (N,), diameter (N,) for one system, or with a leading member axis (M, N, ...) for an
@@ -107,7 +108,9 @@ def allocate(pos, active, diameter, params: Params, skin: float = 0.3, capacity_
     plus N / 32 (disks settle onto the bottom wall), at most N rounded up (``max_walls=0``: none, the wall law
     runs over every disk; always none without a contact list).
     ``capacities``: a :class:`Capacities` to take exactly (the keywords ``cell_capacity`` .. ``max_walls`` one by
-    one); ``minimum``: one to take at least (the keywords ``min_*``).
+    one); ``minimum``: one to take at least (the keywords ``min_*``).  ``count=False``: nothing is counted at
+    ``pos`` (every count taken as zero, so the capacities are the minimum's with the same rounding): for a caller
+    that knows the minimum holds there (:func:`sphere_md.capacities.allocate`); four programs fewer.
     """
     if capacities is not None:
         cell_capacity, max_neighbors, max_pairs, max_contacts, max_walls = dataclasses.astuple(capacities)
@@ -131,10 +134,11 @@ def allocate(pos, active, diameter, params: Params, skin: float = 0.3, capacity_
         return max(int(math.ceil(found * capacity_multiplier)), found + 1)
 
     if cell_capacity is None:
-        occupancy = _max_occupancy(pos, active, params, grid, batched)
+        occupancy = _max_occupancy(pos, active, params, grid, batched) if count else 0
         cell_capacity = max(grow(int(np.max(occupancy))), min_cell_capacity)
     if max_neighbors is None or max_pairs is None:
-        counts, pairs = _max_count(pos, active, params, cutoff_arr, grid, int(cell_capacity), batched)
+        counts, pairs = (_max_count(pos, active, params, cutoff_arr, grid, int(cell_capacity), batched) if count
+                         else (0, 0))
         if max_neighbors is None:
             max_neighbors = min(max(grow(int(np.max(counts))), min_neighbors), stencil_size * cell_capacity)
         if max_pairs is None:
@@ -145,7 +149,7 @@ def allocate(pos, active, diameter, params: Params, skin: float = 0.3, capacity_
                   int(max_pairs), batched)
     if max_contacts is None:
         found = int(np.max(np.asarray(_contact_count(nbrs, pos, jnp.asarray(active), jnp.asarray(diameter, pos.dtype),
-                                                     params, batched)), initial=0))
+                                                     params, batched)), initial=0)) if count else 0
         margin = int(CONTACT_MARGIN * pos.shape[-2])
         max_contacts = min(_aligned(max(int(math.ceil(found * CONTACT_MULTIPLIER)) + margin, found + 1, min_contacts)),
                            int(max_pairs))
@@ -153,7 +157,7 @@ def allocate(pos, active, diameter, params: Params, skin: float = 0.3, capacity_
         max_walls = 0
     elif max_walls is None:
         found = int(np.max(np.asarray(_wall_count(nbrs, pos, jnp.asarray(active), jnp.asarray(diameter, pos.dtype),
-                                                  params, batched)), initial=0))
+                                                  params, batched)), initial=0)) if count else 0
         n = pos.shape[-2]
         max_walls = min(_aligned(max(grow(found) + n // 32, min_walls)), _aligned(n))
     return dataclasses.replace(nbrs, contact_capacity=int(max_contacts), wall_capacity=int(max_walls))
