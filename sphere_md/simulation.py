@@ -132,6 +132,16 @@ def _positions_jit(integrator_carry, params, integrator, batched=False):
     return jax.vmap(one)(integrator_carry, params) if batched else one(integrator_carry, params)
 
 
+@functools.partial(jax.jit, static_argnames=("integrator",))
+def _state_jit(integrator_carry, params, integrator):
+    """The State of an integrator carry, as one program (eagerly its chart is ~20 small ops, each compiled once
+    and dispatched at every chunk's result)."""
+    return get_integrator(integrator).to_state(integrator_carry, params)
+
+
+_embedded_jit = jax.jit(_embedded)
+
+
 @functools.partial(jax.jit, static_argnames=("batched",))
 def _remap_springs(history, nbrs, batched):
     def one(h, nb):
@@ -246,7 +256,7 @@ def simulate(params: Params, state: State, *, steps: int = 10000, dt: float = 1e
     if carry is None:
         nbrs = None
         if mode == "neighbor":
-            pos, _ = _embedded(state, params)
+            pos, _ = _embedded_jit(state, params)
             # sized for the pile the run can reach (sphere_md.capacities), so that the run loop compiles once
             nbrs = capacities.allocate(pos, state, params, config.skin)
         carry, first = _start_jit(state, params, integrator, t0, nbrs, config.trajectory)
@@ -298,6 +308,6 @@ def simulate(params: Params, state: State, *, steps: int = 10000, dt: float = 1e
 
 def _result(series, carry, params, given_params, integrator, status, options, fault, stats=None) -> SimulationResult:
     joined = {k: np.concatenate(v) for k, v in series.items()}
-    final = jax.device_get(get_integrator(integrator).to_state(carry.integrator, params))
+    final = jax.device_get(_state_jit(carry.integrator, params, integrator))
     return SimulationResult(joined, final, status, given_params, dict(options), without_neighbors(carry), fault,
                             dict(stats or {}))

@@ -14,6 +14,7 @@ from __future__ import annotations
 import math
 import warnings
 
+import jax
 import numpy as np
 
 from sphere_md.ablations import ABLATION_RULES
@@ -105,6 +106,10 @@ def validate_run_options(steps, dt, record_every, n=None, speed=None):
     return steps, dt, record_every
 
 
+# One program for the check's contact time (eagerly it is ~15 small operations, each compiled at a cold start).
+_contact_time_jit = jax.jit(contact_time)
+
+
 def check_time_step(params: Params, dt: float, force: bool = False, mass=None):
     """Accuracy check dt <= t_c / 10 (t_c the shortest contact time); t_c / 50 is advised.
 
@@ -118,7 +123,7 @@ def check_time_step(params: Params, dt: float, force: bool = False, mass=None):
 
     detail = ""
     if mass is None:
-        t_c = float(contact_time(params))
+        t_c = float(_contact_time_jit(params))
     else:
         m = np.sort(np.asarray(mass, np.float64).reshape(-1))
         m_pair = float(2 * m[0] * m[1] / (m[0] + m[1])) if m.size > 1 else float(m[0])

@@ -27,7 +27,8 @@ def grid_for(params: Params, cutoff: float) -> tuple[int, ...]:
     The smallest band decides, so every member's cells are at least ``cutoff`` (times a round-off safety
     factor) wide along every chart axis.
     """
-    extents = _chart_extents(params, jnp.asarray(cutoff))
+    # on the host, in numpy: no eager jax operations compiled at a run's start
+    extents = _chart_extents(jax.device_get(params), float(cutoff))
     width = cutoff * _CELL_SAFETY
     return tuple(max(1, math.floor(float(np.min(np.asarray(extent))) / width)) for extent in extents)
 

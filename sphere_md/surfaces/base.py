@@ -65,9 +65,10 @@ class Surface:
         The chart X = R (theta - theta_top), Y = R sin(theta_min') phi never exceeds geodesic distances in
         [theta_min', pi - theta_min'] (sphere_md.neighbors), so cells at least the cutoff wide hold every close pair
         in neighbouring cells."""
-        theta_top = jnp.pi / 2 - latitude
+        xp = array_module(latitude, cutoff, self.radius)
+        theta_top = xp.pi / 2 - latitude
         across = 2.0 * self.radius * latitude
-        around = self.parallel_length(jnp.clip(theta_top - cutoff / self.radius, 0.0, jnp.pi / 2))
+        around = self.parallel_length(xp.clip(theta_top - cutoff / self.radius, 0.0, xp.pi / 2))
         return across, around
 
     def cell_fractions(self, pos, latitude):
