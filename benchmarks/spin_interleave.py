@@ -74,7 +74,7 @@ def main(argv=None):
     carry = simulation._initial_carry_jit(state, params, "verlet", 0.0, neighbors=nbrs)
     warm = program(params, carry, args.steps, True)
     carry = jax.block_until_ready(warm(carry))           # springs loaded, the pile settling
-    loaded = int(jnp.sum(carry.integrator.spin.history.xi != 0))
+    loaded = int(jnp.sum(carry.springs.xi != 0))
     programs = [(program(params, carry, args.steps, True), carry), (program(params, carry, args.steps, False), carry)]
     (first_a, times_a, _), (first_b, times_b, _) = throughput.timed_interleaved(programs, args.repeats)
     per_step = {name: statistics.median(times) / args.steps for name, times in (("interleaved", times_a),

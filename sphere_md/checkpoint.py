@@ -18,6 +18,9 @@ name, shape and dtype kind of the file matches it; the template's ``str(treedef)
 attribute ``checkpoint_<G>_treedef`` for diagnostics and compared too.  Any mismatch is a
 :class:`sphere_md.io.FileFormatError`: a checkpoint is restored exactly or not at all.
 
+The attribute ``checkpoint_format`` (:data:`FORMAT_VERSION`) names the carry's layout; a checkpoint of another
+format (an older file has none: format 1) is refused with one line by :func:`check_resumable`.
+
 Complete and failed files carry no checkpoint (:func:`strip` removes it): only "running" and
 "interrupted" files can be resumed.
 """
@@ -31,6 +34,10 @@ from sphere_md.io import FileFormatError
 
 PREFIX = "checkpoint_"
 RESUMABLE = ("running", "interrupted")
+# The layout of the stored carry.  2: the force model's state (the springs of --spin) is the carry's own field
+# ``springs``, no longer the integrator's (``integrator_spin_history``).  Files without the attribute are format 1.
+FORMAT_VERSION = 2
+FORMAT_ATTR = f"{PREFIX}format"
 
 
 def _key_name(key) -> str:
@@ -80,6 +87,7 @@ def to_variables(tree, group: str) -> tuple[dict, dict]:
 def add_checkpoint(ds: xr.Dataset, trees: dict) -> xr.Dataset:
     """``ds`` with the pytrees of ``trees`` ({group: tree}) stored as checkpoint variables."""
     variables, attrs = {}, dict(ds.attrs)
+    attrs[FORMAT_ATTR] = FORMAT_VERSION
     for group, tree in trees.items():
         group_vars, group_attrs = to_variables(tree, group)
         variables.update(group_vars)
@@ -90,8 +98,9 @@ def add_checkpoint(ds: xr.Dataset, trees: dict) -> xr.Dataset:
 
 
 def is_checkpoint_attr(name: str) -> bool:
-    """Whether a file attribute belongs to the checkpoint (the stored treedefs), not to the run's options."""
-    return name.startswith(PREFIX) and name.endswith("_treedef")
+    """Whether a file attribute belongs to the checkpoint (the stored treedefs, the format), not to the run's
+    options."""
+    return name.startswith(PREFIX) and (name.endswith("_treedef") or name == FORMAT_ATTR)
 
 
 def has_checkpoint(ds: xr.Dataset, group: str = "carry") -> bool:
@@ -166,3 +175,8 @@ def check_resumable(ds: xr.Dataset, kind: str, where: str):
         raise FileFormatError(f"{where} has status {status!r}: {why}")
     if not has_checkpoint(ds):
         raise FileFormatError(f"{where} holds no checkpoint (no {PREFIX}carry_* variables); it cannot be resumed")
+    version = int(ds.attrs.get(FORMAT_ATTR, 1))
+    if version != FORMAT_VERSION:
+        raise FileFormatError(f"{where} holds a checkpoint of format {version}, and this sphere_md reads format "
+                              f"{FORMAT_VERSION} (the springs moved into the force model's state): rerun it from the "
+                              "start, or resume it with the version that wrote it")

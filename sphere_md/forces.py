@@ -32,9 +32,9 @@ from sphere_md.boundaries import listed_wall_terms, outside_band, wall_drive, wa
 from sphere_md.laws import contact_pair_forces, contact_pair_terms, normal_and_shear, pair_constants  # noqa: F401
 from sphere_md.neighbors import pair_table
 from sphere_md.pair_loops import all_pairs, deepest, no_ablation  # noqa: F401  (re-exported)
-from sphere_md.pair_sources import AllPairs, VerletList, source_for  # noqa: F401  (re-exported)
+from sphere_md.pair_sources import AllPairs, ContactState, VerletList, source_for  # noqa: F401  (re-exported)
 from sphere_md.params import Params
-from sphere_md.rotation import wall_friction_terms
+from sphere_md.rotation import ContactHistory, wall_friction_terms
 
 
 class Interactions(NamedTuple):
@@ -182,12 +182,14 @@ class ForceModel:
     pairs: AllPairs | VerletList | None = None
 
     def source(self, state):
-        return source_for(state) if self.pairs is None else self.pairs
+        return source_for(state.neighbors if isinstance(state, ContactState) else state) if self.pairs is None \
+            else self.pairs
 
     def init(self, neighbors=None, pos=None, active=None, diameter=None, mass=None, params: Params | None = None):
         """The model's state at ``pos``: None with all pairs; for the Verlet list the list given (from
         :func:`sphere_md.neighbors.allocate`) built there with its pair tables, the structure :meth:`apply` keeps
-        (the run loop builds it so at each chunk's start).  Without ``pos`` the state is the one given."""
+        (the run loop builds it so at each chunk's start); with spin a :class:`ContactState` (the list and the
+        springs, :func:`sphere_md.pair_sources.contact_state`).  Without ``pos`` the state is the one given."""
         if pos is None:
             if isinstance(self.pairs, VerletList) and neighbors is None:
                 raise ValueError("the neighbor-list source needs its list: pass neighbors "
@@ -196,14 +198,29 @@ class ForceModel:
         return self.source(neighbors).init(neighbors, pos, active, diameter, mass, params)
 
     def update(self, state, pos, active, diameter, mass, params: Params):
-        """The state made valid for an evaluation at ``pos`` (a list refreshed there; nothing for all pairs)."""
+        """The state made valid for an evaluation at ``pos`` (a list refreshed there and the springs moved onto its
+        pairs; nothing for all pairs)."""
         return self.source(state).update(state, pos, active, diameter, mass, params)
 
     def evaluate(self, state, pos, vel, active, diameter, mass, params: Params, t, spin=None) -> Interactions:
-        """The :class:`Interactions` at ``pos`` with ``state`` as it is (valid there)."""
+        """The :class:`Interactions` at ``pos`` with ``state`` as it is (valid there).  With a
+        :class:`ContactState`, ``spin`` = (omega, v_half, omega_half, dt): the disks' spin kinematics, the springs
+        being the state's (:mod:`sphere_md.rotation`)."""
+        if isinstance(state, ContactState):
+            if spin is None:
+                raise ValueError("a state with springs is evaluated with the spins: pass spin=(omega, v_half, "
+                                 "omega_half, dt)")
+            omega, v_half, omega_half, dt = spin
+            return evaluate(self.source(state), state.neighbors, pos, vel, active, diameter, mass, params, t,
+                            (omega, v_half, omega_half, state.springs.xi, dt))
         return evaluate(self.source(state), state, pos, vel, active, diameter, mass, params, t, spin)
 
     def apply(self, state, pos, vel, active, diameter, mass, params: Params, t, spin=None):
-        """(the :class:`Interactions` at ``pos``, the state used): :meth:`update` there, then :meth:`evaluate`."""
+        """(the :class:`Interactions` at ``pos``, the state after the evaluation): :meth:`update` there, then
+        :meth:`evaluate`; with springs, the state holds their values after the step."""
         state = self.update(state, pos, active, diameter, mass, params)
-        return self.evaluate(state, pos, vel, active, diameter, mass, params, t, spin), state
+        inter = self.evaluate(state, pos, vel, active, diameter, mass, params, t, spin)
+        if isinstance(state, ContactState):
+            springs = state.springs
+            state = ContactState(state.neighbors, ContactHistory(springs.pair_i, springs.pair_j, inter.spring))
+        return inter, state

@@ -75,11 +75,11 @@ class ContactHistory:
 
 @dataclass
 class SpinCarry:
-    """Spin state of an integrator carry: omega (N,) [sqrt(g/d)], its rate alpha = torque / I (N,), the springs."""
+    """Spin state of an integrator carry: omega (N,) [sqrt(g/d)] and its rate alpha = torque / I (N,).  (The
+    springs are the force model's state, with its neighbor list: :class:`sphere_md.pair_sources.ContactState`.)"""
 
     omega: jnp.ndarray
     alpha: jnp.ndarray
-    history: ContactHistory
 
 
 def empty_history(nbrs, dtype) -> ContactHistory:

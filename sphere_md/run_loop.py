@@ -20,10 +20,11 @@ from sphere_md import neighbors as nl
 from sphere_md import rotation
 from sphere_md import series as series_table
 from sphere_md._pytree import dataclass
-from sphere_md.forces import AllPairs, ForceModel, VerletList, deepest_contact, outside_band
+from sphere_md.forces import AllPairs, ContactState, ForceModel, VerletList, deepest_contact, outside_band
 from sphere_md.integrators import get_integrator
 from sphere_md.integrators.base import positions_of
 from sphere_md.observables import angular_momentum_z, kinetic_energy, kinetic_energy_rotation
+from sphere_md.pair_sources import contact_state
 from sphere_md.params import Params
 from sphere_md.state import State
 
@@ -80,6 +81,13 @@ class SimCarry:
     neighbor_capacity: jnp.ndarray
     neighbor_skin: jnp.ndarray
     neighbors: Any = None
+    springs: Any = None       # with spin: the contacts' tangential springs (rotation.ContactHistory), else None;
+                              # with ``neighbors`` the force model's state (sphere_md.pair_sources.ContactState)
+
+    @property
+    def force_state(self):
+        """The force model's state: None, the neighbor list, or with spin the list and the springs."""
+        return self.neighbors if self.springs is None else ContactState(self.neighbors, self.springs)
 
 
 # (cell_capacity, max_neighbors, max_pairs, contact_capacity, wall_capacity): the list's static capacities, kept
@@ -126,14 +134,16 @@ def initial_carry(state: State, params: Params, integrator: str, t0=0.0, step0=0
     """
     dtype = state.theta.dtype
     zero = jnp.zeros((), dtype)
-    kwargs = {} if neighbors is None else {"neighbors": neighbors}
+    springs = contact_state(neighbors, dtype).springs if (params.spin and neighbors is not None) else None
+    force_state = neighbors if springs is None else ContactState(neighbors, springs)
+    kwargs = {} if neighbors is None else {"neighbors": force_state}
     capacity, skin = _neighbor_fields(neighbors, dtype)
     integ = run_integrator(integrator, neighbors, pairs)
     return SimCarry(integ.init(state, params, jnp.asarray(t0, dtype), **kwargs),
                     jnp.asarray(step0, jnp.int64 if jax.config.jax_enable_x64 else jnp.int32),
                     KahanSum(zero, zero), KahanSum(zero, zero), KahanSum(zero, zero),
                     jnp.zeros((), jnp.int32), jnp.full((), -1, jnp.int32), jnp.full((), -1, jnp.int32),
-                    capacity, skin, neighbors)
+                    capacity, skin, neighbors, springs)
 
 
 def observe(carry: SimCarry, params: Params, t, integrator: str, trajectory: bool = False, pairs=None) -> dict:
@@ -155,7 +165,7 @@ def observe(carry: SimCarry, params: Params, t, integrator: str, trajectory: boo
     # the springs' energy is not in this evaluation (it has no history): add the carry's
     pe = inter.potential_energy
     if params.spin:
-        pe = pe + 0.5 * params.k_t * jnp.sum(carry.integrator.spin.history.xi ** 2)
+        pe = pe + 0.5 * params.k_t * jnp.sum(carry.springs.xi ** 2)
     record = {
         "kinetic_energy": ke,
         "potential_energy": pe,
@@ -265,11 +275,14 @@ def scan_records(carry: SimCarry, params: Params, dt, t_start, *, integrator: st
         else:
             # the force model refreshes the list at the step's force evaluation: valid there by construction
             # (sphere_md.neighbors)
-            icarry, info = integ.step(c.integrator, params, t, dt, neighbors=nbrs)
+            icarry, info = integ.step(c.integrator, params, t, dt, neighbors=c.force_state)
             nbrs = info.neighbors
+        springs = c.springs
+        if isinstance(nbrs, ContactState):
+            nbrs, springs = nbrs.neighbors, nbrs.springs
         new = SimCarry(icarry, c.step + 1, c.dissipated.add(info.dissipated_work),
                        c.injected.add(info.injected_work + info.ablation_work), c.ablation.add(info.ablation_work),
-                       c.fault, c.fault_step, c.fault_disk, c.neighbor_capacity, c.neighbor_skin, nbrs)
+                       c.fault, c.fault_step, c.fault_disk, c.neighbor_capacity, c.neighbor_skin, nbrs, springs)
         beyond = None if stop_step is None else c.step >= stop_step
         if guards:
             # The disks' constants (diameters, masses, the active mask) pass through a step unchanged and cannot
@@ -298,6 +311,7 @@ def scan_records(carry: SimCarry, params: Params, dt, t_start, *, integrator: st
 
             new = dataclasses.replace(
                 new, integrator=jax.tree_util.tree_map(keep, c.integrator, new.integrator),
+                springs=jax.tree_util.tree_map(keep, c.springs, new.springs),
                 step=keep(c.step, new.step), dissipated=jax.tree_util.tree_map(keep, c.dissipated, new.dissipated),
                 injected=jax.tree_util.tree_map(keep, c.injected, new.injected),
                 ablation=jax.tree_util.tree_map(keep, c.ablation, new.ablation))

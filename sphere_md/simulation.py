@@ -87,11 +87,12 @@ def checkpoint_template(state: State, params: Params, integrator: str, spring_sl
     carry = jax.eval_shape(lambda s, p: initial_carry(s, p, integrator), state, plain)
     if params.spin:
         n, dtype = state.theta.shape[-1], state.theta.dtype
-        spin = SpinCarry(jax.ShapeDtypeStruct((n,), dtype), jax.ShapeDtypeStruct((n,), dtype),
-                         ContactHistory(jax.ShapeDtypeStruct((spring_slots,), jnp.int32),
-                                        jax.ShapeDtypeStruct((spring_slots,), jnp.int32),
-                                        jax.ShapeDtypeStruct((spring_slots,), dtype)))
-        carry = dataclasses.replace(carry, integrator=dataclasses.replace(carry.integrator, spin=spin))
+        spin = SpinCarry(jax.ShapeDtypeStruct((n,), dtype), jax.ShapeDtypeStruct((n,), dtype))
+        springs = ContactHistory(jax.ShapeDtypeStruct((spring_slots,), jnp.int32),
+                                 jax.ShapeDtypeStruct((spring_slots,), jnp.int32),
+                                 jax.ShapeDtypeStruct((spring_slots,), dtype))
+        carry = dataclasses.replace(carry, integrator=dataclasses.replace(carry.integrator, spin=spin),
+                                    springs=springs)
     if members is not None:
         carry = jax.tree_util.tree_map(lambda x: jax.ShapeDtypeStruct((members,) + tuple(x.shape), x.dtype), carry)
     return carry
@@ -152,11 +153,9 @@ def _remap_springs(history, nbrs, batched):
 
 def _with_list(carry: SimCarry, nbrs, batched: bool) -> SimCarry:
     dtype = carry.neighbor_skin.dtype
-    spin = getattr(carry.integrator, "spin", None)
-    if spin is not None and nbrs is not None and spin.history.pair_i.shape != nbrs.pair_i.shape:
+    if carry.springs is not None and nbrs is not None and carry.springs.pair_i.shape != nbrs.pair_i.shape:
         # a list of another size (allocated, re-allocated): the springs move onto its pairs before the scan
-        spin = dataclasses.replace(spin, history=_remap_springs(spin.history, nbrs, batched))
-        carry = dataclasses.replace(carry, integrator=dataclasses.replace(carry.integrator, spin=spin))
+        carry = dataclasses.replace(carry, springs=_remap_springs(carry.springs, nbrs, batched))
     capacity, skin = _neighbor_fields(nbrs, dtype)
     if nbrs is not None:
         skin = jnp.asarray(nbrs.skin, dtype)

@@ -123,8 +123,9 @@ def test_sigterm_then_resume_of_a_spin_run_is_bitwise(reference, tmp_path):
     assert code == 130, err
     with xr.open_dataset(out) as stopped:
         assert stopped.attrs["status"] == "interrupted" and int(stopped.attrs["spin"]) == 1
-        assert any("spin_history_xi" in name for name in stopped.variables)
-        assert np.any(stopped["checkpoint_carry_integrator_spin_history_xi"].values != 0)  # springs loaded
+        # the springs are the force model's state: the carry's own field (checkpoint format 2), loaded
+        assert not any("spin_history" in name for name in stopped.variables)
+        assert np.any(stopped["checkpoint_carry_springs_xi"].values != 0)
     _resume(["run", "--resume", out])
     _assert_same_file(out, reference["spin-run"])
 
@@ -215,6 +216,16 @@ def test_checkpoint_round_trip_is_exact_and_a_misfit_is_refused(tmp_path):
     with pytest.raises(FileFormatError, match="structure"):
         ckpt.from_variables(back, dataclasses.replace(params, flat=False), "params")
     assert not ckpt.has_checkpoint(ckpt.strip(back))
+    # the format: written, stripped with the checkpoint, and a file of another (an older file has none) refused
+    assert back.attrs[ckpt.FORMAT_ATTR] == ckpt.FORMAT_VERSION == 2
+    assert ckpt.FORMAT_ATTR not in ckpt.strip(back).attrs
+    running = back.assign_attrs(kind="run", status="running")
+    ckpt.check_resumable(running, "run", "ck.nc")
+    older = running.copy()
+    older.attrs = {k: v for k, v in running.attrs.items() if k != ckpt.FORMAT_ATTR}
+    with pytest.raises(FileFormatError, match=r"^ck.nc holds a checkpoint of format 1, and this sphere_md reads "
+                                              r"format 2 .*rerun it from the start"):
+        ckpt.check_resumable(older, "run", "ck.nc")
 
 
 FLOAT32_CHECKPOINT = r"""

@@ -38,7 +38,7 @@ import jax.numpy as jnp
 from sphere_md import rotation
 from sphere_md._pytree import dataclass
 from sphere_md.ablations import ablation_of, chord_kick
-from sphere_md.forces import ForceModel
+from sphere_md.forces import ContactState, ForceModel
 from sphere_md.integrators.base import Bound, Integrator, StepInfo, register
 from sphere_md.params import Params
 from sphere_md.state import State
@@ -57,7 +57,7 @@ class VerletCarry:
     mass: jnp.ndarray
     ablation_power: jnp.ndarray       # an ablation's extra force power at the last evaluation (0 without one)
     radial_load: jnp.ndarray          # (N,) the chord family's radial load there (sphere_md.ablations), else 0
-    spin: Any = None          # rotation.SpinCarry with Params(spin=True), else None
+    spin: Any = None          # rotation.SpinCarry with Params(spin=True), else None (its springs: the force model's)
 
 
 def coordinate_drift(n, v, a, radius, dt):
@@ -95,23 +95,15 @@ def _apply(forces: ForceModel, pos, vel, carry, params, t, neighbors, spin=None)
 
 
 def _init_spin(state: State, params: Params, pos, vel, carry, t, neighbors, forces: ForceModel):
-    """The SpinCarry at ``state`` (zero spin unless the state has one) and the interactions there."""
-    if neighbors is None:
-        raise ValueError("Params(spin=True) needs the neighbor list (pairs='neighbor'): the tangential springs "
-                         "are kept per pair of its half list")
+    """The SpinCarry at ``state`` (zero spin unless the state has one) and the interactions there; ``neighbors`` is
+    the force model's :class:`sphere_md.pair_sources.ContactState` (the list and its springs)."""
+    if not isinstance(neighbors, ContactState):
+        raise ValueError("Params(spin=True) needs the neighbor list and its springs (pairs='neighbor'): the "
+                         "tangential springs are kept per pair of its half list (sphere_md.pair_sources.ContactState)")
     omega = jnp.zeros_like(state.theta) if state.omega is None else state.omega
-    history = rotation.empty_history(neighbors, pos.dtype)
-    inter = _evaluate(forces, pos, vel, carry, params, t, neighbors, (omega, vel, omega, history.xi, 0.0))
+    inter = _evaluate(forces, pos, vel, carry, params, t, neighbors, (omega, vel, omega, 0.0))
     alpha = inter.torque / rotation.moment_of_inertia(state.mass, state.diameter)
-    return rotation.SpinCarry(omega, alpha, rotation.ContactHistory(neighbors.pair_i, neighbors.pair_j, inter.spring)), inter
-
-
-def _history_for(history, neighbors, n):
-    """The springs on the pairs of ``neighbors`` (remapped only when the list was rebuilt)."""
-    if history.pair_i.shape != neighbors.pair_i.shape:      # a re-allocated list (a redone chunk, a resume)
-        return rotation.remap_history(history, neighbors, n)
-    same = jnp.all(history.pair_i == neighbors.pair_i) & jnp.all(history.pair_j == neighbors.pair_j)
-    return jax.lax.cond(same, lambda: history, lambda: rotation.remap_history(history, neighbors, n))
+    return rotation.SpinCarry(omega, alpha), inter
 
 
 def init(state: State, params: Params, t=0.0, neighbors=None, forces: ForceModel = DEFAULT_FORCES) -> VerletCarry:
@@ -197,9 +189,10 @@ def step(carry: VerletCarry, params: Params, t, dt, neighbors=None, second_order
 def _step_spin(carry: VerletCarry, params: Params, t, dt, neighbors, second_order_velocity: bool,
                forces: ForceModel):
     """The step with spin (:mod:`sphere_md.rotation`): omega kicked like v, the drift about J on the sphere,
-    the springs advanced with the half-step slip velocity, their reset energy added to the dissipated work."""
-    if neighbors is None:
-        raise ValueError("Params(spin=True) needs the neighbor list (pairs='neighbor')")
+    the springs (the force model's state, ``neighbors``: a ContactState) advanced with the half-step slip velocity,
+    their reset energy added to the dissipated work."""
+    if not isinstance(neighbors, ContactState):
+        raise ValueError("Params(spin=True) needs the neighbor list and its springs (pairs='neighbor')")
     spin = carry.spin
     inertia = rotation.moment_of_inertia(carry.mass, carry.diameter)
     v_half = carry.vel + 0.5 * dt * carry.accel
@@ -207,19 +200,17 @@ def _step_spin(carry: VerletCarry, params: Params, t, dt, neighbors, second_orde
     pos, v_half, accel_old = _drift(carry, v_half, params, dt, omega_half)
     v_pred = v_half + 0.5 * dt * accel_old if second_order_velocity else v_half
     omega_pred = omega_half + 0.5 * dt * spin.alpha if second_order_velocity else omega_half
-    neighbors = forces.update(neighbors, pos, carry.active, carry.diameter, carry.mass, params)
-    history = _history_for(spin.history, neighbors, carry.pos.shape[0])
-    inter = _evaluate(forces, pos, v_pred, carry, params, t + dt, neighbors,
-                      (omega_pred, v_half, omega_half, history.xi, dt))
+    inter, neighbors = _apply(forces, pos, v_pred, carry, params, t + dt, neighbors,
+                              (omega_pred, v_half, omega_half, dt))
     accel = inter.force / carry.mass[..., None]
     alpha = inter.torque / inertia
     vel = v_half + 0.5 * dt * accel
     omega = omega_half + 0.5 * dt * alpha
     info = StepInfo(0.5 * dt * (carry.dissipated_power + inter.dissipated_power) + inter.spring_removed,
                     0.5 * dt * (carry.injected_power + inter.injected_power), inter, neighbors)
-    new_spin = rotation.SpinCarry(omega, alpha, rotation.ContactHistory(history.pair_i, history.pair_j, inter.spring))
     new = VerletCarry(pos, vel, accel, inter.dissipated_power, inter.injected_power,
-                      carry.active, carry.diameter, carry.mass, carry.ablation_power, carry.radial_load, new_spin)
+                      carry.active, carry.diameter, carry.mass, carry.ablation_power, carry.radial_load,
+                      rotation.SpinCarry(omega, alpha))
     return new, info
 
 
