@@ -32,6 +32,8 @@ CHILD = r"""
 import json, os, statistics, sys, time
 sys.path.insert(0, os.path.join(sys.argv[1], "benchmarks"))
 import jax
+import sphere_md
+assert os.path.realpath(sphere_md.__file__).startswith(os.path.realpath(sys.argv[1]) + os.sep), sphere_md.__file__
 import throughput as tp
 n, steps, repeats = int(sys.argv[2]), int(sys.argv[3]), int(sys.argv[4])
 params, state = tp.sphere_system(n, 0.6, "float32")
@@ -61,6 +63,9 @@ LOCKSTEP_CHILD = r"""
 import json, os, sys, time
 sys.path.insert(0, os.path.join(sys.argv[1], "benchmarks"))
 import jax
+import sphere_md
+# the tree asked for, not the caller's (sys.path)
+assert os.path.realpath(sphere_md.__file__).startswith(os.path.realpath(sys.argv[1]) + os.sep), sphere_md.__file__
 import throughput as tp
 n, steps, workload = int(sys.argv[2]), int(sys.argv[3]), sys.argv[4]
 if workload == "falling":   # benchmarks/falling_pile.py's system: number density 0.5 on the band +-45 deg, speed 1
@@ -89,8 +94,10 @@ def lockstep(old_tree: str, new_tree: str, n: int, steps: int, chunks: int, work
     procs = {}
     for label, tree in (("old", old_tree), ("new", new_tree)):
         env = dict(os.environ, PYTHONPATH=tree, JAX_PLATFORMS="cpu")
+        # cwd=tree: "python -c" puts the working folder first on sys.path, which would otherwise import the
+        # caller's tree for both labels (it did, until session 16, when this was run from a checkout's root)
         procs[label] = subprocess.Popen([sys.executable, "-c", LOCKSTEP_CHILD, tree, str(n), str(steps), workload],
-                                        env=env,
+                                        env=env, cwd=tree,
                                         stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
     for proc in procs.values():
         assert proc.stdout.readline().strip() == "ready"
@@ -116,7 +123,7 @@ def child(tree: str, n: int, steps: int, repeats: int, workload: str = "settled"
     env = dict(os.environ, PYTHONPATH=tree, JAX_PLATFORMS="cpu")
     argv = ([sys.executable, "-c", CHILD, tree, str(n), str(steps), str(repeats)] if workload == "settled" else
             [sys.executable, "-c", FALLING_CHILD, HERE, str(n)])
-    done = subprocess.run(argv, env=env, capture_output=True, text=True, timeout=1800)
+    done = subprocess.run(argv, env=env, capture_output=True, text=True, timeout=1800, cwd=tree)
     if done.returncode != 0:
         raise SystemExit(f"the child for {tree} failed: {done.stderr[-2000:]}")
     return json.loads(done.stdout.strip().splitlines()[-1])
