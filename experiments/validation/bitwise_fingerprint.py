@@ -7,7 +7,10 @@ not change a number).
 
 The runs: the band and the strip, all pairs and the neighbor list, two ablations (the chord family and the
 coordinate-normal family), spin, the driven wall, Gear, a sweep and a sensitivity; each printed as an md5 of its
-final positions, velocities and series.  About 2 minutes on 2 cores.
+final positions, velocities and series, and the simulate runs also as an md5 of their carry (the embedded positions
+and velocities the integrator holds) and series, so that a change of the final State's conversion alone shows as
+such.  About 2 minutes on 2 cores.  Run it from outside the trees (``python -m`` and ``-c`` put the working folder
+first on sys.path).
 """
 
 import hashlib
@@ -35,9 +38,12 @@ def main() -> None:
             params = sm.Params(radius=6.0, **kw)
             state = sm.random_state(params, n=60, seed=1)
             result = sm.simulate(params, state, steps=600, dt=1e-3, record_every=100, pairs=pairs)
-            f = result.final_state
+            f, c = result.final_state, result.carry.integrator
+            # the carry (what the run computed) apart from the final State (its conversion to the chart), so that a
+            # change of the conversion alone shows as such
             print(kw, pairs, digest(f.theta, f.phi, f.v_theta, f.v_phi, result.series["kinetic_energy"],
-                                    result.series["dissipated_energy"]))
+                                    result.series["dissipated_energy"]),
+                  "carry", digest(c.pos, c.vel, result.series["kinetic_energy"], result.series["dissipated_energy"]))
     params = sm.Params(radius=6.0)
     state = sm.random_state(params, n=40, seed=2)
     result = sm.simulate(params, state, steps=400, dt=1e-3, record_every=100, integrator="gear")
