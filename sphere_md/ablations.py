@@ -127,23 +127,38 @@ class Ablation:
     """One mistake as a strategy: which parts of the model it replaces (module docstring for the equations).
 
     pair_rule         the pair law seen from each end (None: the correct law, evaluated once per pair)
-    chord             the rule leaves a radial load per disk that the integrators turn into speed
     verlet_only       the rewrite has no continuous-time form: Gear refuses it
     coordinate_drift  Verlet's drift keeps the coordinate velocities and Gear drops the Christoffel terms
     reach_margin      the rule's own overlap test can see pairs this much closer than the geodesic one
                       (in units of d^2 tan(L) / R; the neighbor list widens its reach by it)
+    kick_speed        the chord family's (|w|, rho) -> the speed after a half kick (:func:`chord_kick`), else None
     """
 
     name: str
     pair_rule: object = None
-    chord: bool = False
     verlet_only: bool = False
     coordinate_drift: bool = False
     reach_margin: float = 0.0
+    kick_speed: object = None
 
     @property
     def per_end(self) -> bool:
         return self.pair_rule is not None
+
+    @property
+    def chord(self) -> bool:
+        """The rule leaves a radial load per disk that the integrators turn into speed (:func:`chord_kick`)."""
+        return self.kick_speed is not None
+
+
+def _speed_plus_load(speed, rho):
+    """radial-to-tangential: |w| + |rho|, the radial part turned wholly into speed along w."""
+    return speed + jnp.abs(rho)
+
+
+def _norm_kept(speed, rho):
+    """norm-kept-projection: |w + rho n| = sqrt(|w|^2 + rho^2), the 3D norm kept by the projection."""
+    return jnp.sqrt(speed * speed + rho * rho)
 
 
 #: the ablations by their ``--ablation`` name
@@ -151,8 +166,8 @@ ABLATION_RULES = {a.name: a for a in (
     Ablation("none"),
     Ablation("no-connection", coordinate_drift=True),
     Ablation("frame-difference", pair_rule=_frame_difference),
-    Ablation("radial-to-tangential", pair_rule=_chord_direction, chord=True),
-    Ablation("norm-kept-projection", pair_rule=_chord_direction, chord=True, verlet_only=True),
+    Ablation("radial-to-tangential", pair_rule=_chord_direction, kick_speed=_speed_plus_load),
+    Ablation("norm-kept-projection", pair_rule=_chord_direction, kick_speed=_norm_kept, verlet_only=True),
     Ablation("coordinate-normal", pair_rule=_coordinate_normal(False), reach_margin=1.0),
     Ablation("coordinate-normal-transported", pair_rule=_coordinate_normal(True), reach_margin=1.0),
 )}
@@ -165,11 +180,13 @@ def ablation_of(params) -> Ablation:
     return ABLATION_RULES[params.ablation] if params.surface.curved else NONE
 
 
-def ablated_pair_end(pos_i, pos_j, vel_i, vel_j, d_ij, m_e, pair_mask, params, frames_i, frames_j, normal_and_shear):
+def ablated_pair_end(pos_i, pos_j, vel_i, vel_j, d_ij, m_e, pair_mask, params, frames_i, frames_j, normal_and_shear,
+                     ablation: Ablation | None = None):
     """The law of an ablation seen from disk i of the (i, j) rows, broadcast over leading axes.
 
     ``normal_and_shear`` is the correct law's (overlap, touching, s_dot, v_s, m_e, params) -> (K_n delta,
-    elastic energy, F_n, F_s) (:func:`sphere_md.laws.normal_and_shear`); ``frames_*`` = (e_theta, e_phi).
+    elastic energy, F_n, F_s) (:func:`sphere_md.laws.normal_and_shear` over the force model's elastic law);
+    ``frames_*`` = (e_theta, e_phi); ``ablation`` the strategy (the force model's; None: :func:`ablation_of`).
 
     Returns (force_i (..., 3) the ablation's tangent force of j on i, correct_power_i (...) the power on i of the
     correct law's dissipative force, correct_energy (...) the correct elastic energy (once per row), touching
@@ -187,9 +204,10 @@ def ablated_pair_end(pos_i, pos_j, vel_i, vel_j, d_ij, m_e, pair_mask, params, f
     correct_force = -normal[..., None] * t_ij + shear[..., None] * b
     correct_dissipative = -(normal - elastic)[..., None] * t_ij + shear[..., None] * b
     correct_power = jnp.sum(correct_dissipative * vel_i, -1)
-    rule = ABLATION_RULES[params.ablation].pair_rule
+    ablation = ablation_of(params) if ablation is None else ablation
+    rule = ablation.pair_rule
     if rule is None:
-        raise ValueError(f"ablated_pair_end has no per-end law for ablation {params.ablation!r}")
+        raise ValueError(f"ablated_pair_end has no per-end law for ablation {ablation.name!r}")
     geometry = (s, t_ij, t_ji, b, overlap, touching)
     # every rule sees the pair's geometry and the correct law's (F_n, F_s, dissipative force) at it
     force, law_dissipative, radial = rule(geometry, (normal, shear, correct_dissipative), pos_i, pos_j, vel_i, vel_j,
@@ -200,23 +218,21 @@ def ablated_pair_end(pos_i, pos_j, vel_i, vel_j, d_ij, m_e, pair_mask, params, f
             jnp.sum(law_dissipative * vel_i, -1))
 
 
-def chord_kick(vel, radial_load, mass, active, half_dt, ablation: str):
+def chord_kick(vel, radial_load, mass, active, half_dt, ablation: Ablation | str):
     """The chord family's velocity rewrite of one half kick: (new velocity (N, 3), KE it added [m g d]).
 
-    rho_i = (h / m_i) radial_load_i [d / time] with h = ``half_dt``; w_i = ``vel`` (tangent);
-    radial-to-tangential: w_i + |rho_i| w_i / |w_i|; norm-kept-projection: sqrt(|w_i|^2 + rho_i^2) w_i / |w_i|;
-    no change where w_i = 0 or the disk is inactive.
+    rho_i = (h / m_i) radial_load_i [d / time] with h = ``half_dt``; w_i = ``vel`` (tangent); the new speed is
+    the strategy's ``kick_speed(|w_i|, rho_i)`` (radial-to-tangential: w_i + |rho_i| w_i / |w_i|;
+    norm-kept-projection: sqrt(|w_i|^2 + rho_i^2) w_i / |w_i|); no change where w_i = 0 or the disk is inactive.
+    ``ablation``: the strategy (or its name).
     """
+    ablation = ABLATION_RULES.get(ablation, NONE) if isinstance(ablation, str) else ablation
+    if ablation.kick_speed is None:
+        raise ValueError(f"chord_kick is for the chord family, got ablation {ablation.name!r}")
     rho = half_dt * radial_load / mass
     speed = safe_norm(vel)
     moving = active & (speed > 0)
-    if ablation == "radial-to-tangential":
-        new_speed = speed + jnp.abs(rho)
-    elif ablation == "norm-kept-projection":
-        new_speed = jnp.sqrt(speed * speed + rho * rho)
-    else:
-        raise ValueError(f"chord_kick is for the chord family, got ablation {ablation!r}")
-    new_speed = jnp.where(moving, new_speed, speed)
+    new_speed = jnp.where(moving, ablation.kick_speed(speed, rho), speed)
     scale = jnp.where(moving, new_speed / jnp.where(moving, speed, 1.0), 1.0)
     gained = 0.5 * mass * (new_speed * new_speed - speed * speed)
     return vel * scale[..., None], jnp.sum(jnp.where(moving, gained, 0.0))

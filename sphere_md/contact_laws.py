@@ -38,6 +38,7 @@ class LinearLaw:
     """F = K_n delta: the paper's law."""
 
     name = "linear"
+    energy_exponent = 2.0       # U = K_n delta^alpha / alpha (the jax-md soft_sphere form, sphere_md.energy)
 
     @staticmethod
     def elastic(k_n, overlap, touching):
@@ -63,6 +64,7 @@ class HertzLaw:
     """F = K_n delta^(3/2)."""
 
     name = "hertz"
+    energy_exponent = 2.5
 
     @staticmethod
     def elastic(k_n, overlap, touching):
@@ -123,6 +125,21 @@ class HertzLaw:
 
 #: the laws by their ``--contact-law`` name
 CONTACT_LAWS = {LinearLaw.name: LinearLaw, HertzLaw.name: HertzLaw}
+
+
+def register(law):
+    """Add ``law`` to :data:`CONTACT_LAWS` under ``law.name`` (then ``Params(contact_law=law.name)`` runs it and
+    files record the name) and return it, so it can decorate the class.  The law needs ``name``,
+    ``elastic(k_n, overlap, touching) -> (force, energy)``, ``contact_time`` and ``restitution`` (the time-step
+    rule and Gear's start ask them), and ``energy_exponent`` where it is a power law (the jax-md cross-check).
+    An existing name is refused (one line): a law is not redefined behind the files that name it."""
+    for attribute in ("name", "elastic", "contact_time", "restitution"):
+        if not hasattr(law, attribute):
+            raise ValueError(f"a contact law needs {attribute!r}; {law!r} has none")
+    if law.name in CONTACT_LAWS and CONTACT_LAWS[law.name] is not law:
+        raise ValueError(f"a contact law named {law.name!r} is registered already")
+    CONTACT_LAWS[law.name] = law
+    return law
 
 
 def reference_impact_speed(speed, gravity, height):

@@ -22,7 +22,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from sphere_md.params import Params
+from sphere_md.params import Params, contact_law
 
 
 def contact_energy_fn(params: Params, diameter=1.0):
@@ -38,7 +38,7 @@ def contact_energy_fn(params: Params, diameter=1.0):
     metric = space.metric(displacement_fn)
     k_n = jnp.asarray(params.k_n)
     # alpha as an array: soft_sphere reads alpha.dtype (a Python float has none).
-    alpha = jnp.asarray(2.5 if params.contact_law == "hertz" else 2.0, k_n.dtype)   # U ~ delta^alpha
+    alpha = jnp.asarray(contact_law(params).energy_exponent, k_n.dtype)   # U = K_n delta^alpha / alpha
     epsilon = k_n * diameter**alpha
     return smap.pair(energy.soft_sphere, metric, sigma=diameter, epsilon=epsilon, alpha=alpha)
 

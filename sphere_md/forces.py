@@ -16,25 +16,49 @@ apply)`` shape; its state is the source's, the neighbor list):
     inter, state = forces.apply(state, pos, vel, active, diameter, mass, params, t)
 
 The integrators are built over one (:mod:`sphere_md.integrators`); :func:`interactions` is one evaluation with
-the source its ``neighbors`` argument implies.  The surface, the walls and the contact law are the Params' (its
-static choices over its traced leaves, so they are read from the ``params`` of each call).
+the source its ``neighbors`` argument implies.
+
+The other parts of a model are the surface (:mod:`sphere_md.surfaces`), its boundary
+(:mod:`sphere_md.boundaries`: Parallels, NoWalls), the elastic law (:mod:`sphere_md.contact_laws`) and the ablation
+strategy (:mod:`sphere_md.ablations`); :func:`force_model` composes them with a pair source:
+
+    forces = force_model(surface=Sphere, boundary=Parallels, law=HertzLaw, pairs=VerletList())
+
+and the pair loops are handed the law and the ablation, the walls' terms come from the boundary, every geometric
+question goes to the surface.  A part left out is the one the call's ``params`` names, which is what the run
+driver does: ``Params`` is the model's one description, the one the files record (its static choices
+surface_name, contact_law and ablation beside its traced leaves), so a part given must agree with the Params
+it is evaluated with, and a disagreement is refused with one line (:meth:`ForceModel.parts`) instead of running
+a model the files would misname.  A new law is a class with ``name`` and ``elastic`` (and its contact time and
+restitution, for the time-step rule) registered with :func:`sphere_md.contact_laws.register`; a new surface a
+class in :mod:`sphere_md.surfaces`; neither needs an edit here.
 """
 
 from __future__ import annotations
 
 import dataclasses
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import jax.numpy as jnp
 
-from sphere_md import ablations
-from sphere_md.boundaries import listed_wall_terms, outside_band, wall_drive, wall_terms  # noqa: F401  (re-exported)
+from sphere_md.ablations import ABLATION_RULES, Ablation, ablation_of
+from sphere_md.boundaries import (  # noqa: F401  (the wall functions re-exported)
+    NoWalls,
+    Parallels,
+    boundary_of,
+    listed_wall_terms,
+    outside_band,
+    wall_drive,
+    wall_terms,
+)
+from sphere_md.contact_laws import CONTACT_LAWS
 from sphere_md.laws import contact_pair_forces, contact_pair_terms, normal_and_shear, pair_constants  # noqa: F401
 from sphere_md.neighbors import pair_table
 from sphere_md.pair_loops import all_pairs, deepest, no_ablation  # noqa: F401  (re-exported)
 from sphere_md.pair_sources import AllPairs, ContactState, VerletList, source_for  # noqa: F401  (re-exported)
-from sphere_md.params import Params
+from sphere_md.params import Params, contact_law
 from sphere_md.rotation import ContactHistory, wall_friction_terms
+from sphere_md.surfaces import SURFACES, Surface
 
 
 class Interactions(NamedTuple):
@@ -120,28 +144,33 @@ def interactions(pos, vel, active, diameter, mass, params: Params, t, neighbors=
     return evaluate(source_for(neighbors, pair_backward), neighbors, pos, vel, active, diameter, mass, params, t, spin)
 
 
-def evaluate(source, neighbors, pos, vel, active, diameter, mass, params: Params, t, spin=None) -> Interactions:
+def evaluate(source, neighbors, pos, vel, active, diameter, mass, params: Params, t, spin=None,
+             parts: ModelParts | None = None) -> Interactions:
     """:func:`interactions` over the pair source ``source`` (:mod:`sphere_md.pair_sources`) in its state
-    ``neighbors`` (None or a list valid at ``pos``)."""
+    ``neighbors`` (None or a list valid at ``pos``), with the model's ``parts`` (default: those ``params``
+    names, :meth:`ForceModel.parts`)."""
+    parts = ForceModel().parts(params) if parts is None else parts
+    surface, boundary = parts.surface, parts.boundary
     act = active.astype(pos.dtype)
-    frames = params.surface.frame(pos) if ablations.is_per_end(params) else None
-    pair_loop = source.pair_loop(neighbors, pos, vel, active, diameter, mass, params, frames, spin)
+    frames = surface.frame(pos) if parts.ablation.per_end else None
+    pair_loop = source.pair_loop(neighbors, pos, vel, active, diameter, mass, params, frames, spin, parts.law,
+                                 parts.ablation)
     f_pair, diss_pair, e_pair, n_contacts, (max_ratio, max_disk), max_pair_power = pair_loop[:6]
     ablation_power, radial_load = pair_loop[6]
     table, f_wall = getattr(neighbors, "table", None), None
     if spin is None and table is not None and table.wall_disks is not None:
         # The run loop's wall list (sphere_md.neighbors): the wall law over the disks near a parallel only, their
         # forces added into the pair loop's buffer.
-        f_contacts, diss_wall, injected, e_wall = listed_wall_terms(f_pair, pos, vel, diameter, mass, params, t,
-                                                                    table.wall_disks, table.wall_mask)
-        wall_gap = wall_terms(pos, vel, active, diameter, mass, params, t)[4]     # dropped where unused
+        f_contacts, diss_wall, injected, e_wall = boundary.listed_wall_terms(f_pair, pos, vel, diameter, mass, params,
+                                                                             t, table.wall_disks, table.wall_mask)
+        wall_gap = boundary.wall_terms(pos, vel, active, diameter, mass, params, t)[4]     # dropped where unused
     else:
-        f_wall, diss_wall, injected, e_wall, wall_gap, pushes = wall_terms(pos, vel, active, diameter, mass, params,
-                                                                           t, with_pushes=True)
+        f_wall, diss_wall, injected, e_wall, wall_gap, pushes = boundary.wall_terms(
+            pos, vel, active, diameter, mass, params, t, with_pushes=True)
     extra = {}
     if spin is not None:
         torque, spring, removed = pair_loop[7]
-        e_phi = params.surface.along_parallel(pos)
+        e_phi = surface.along_parallel(pos)
         f_tan, wall_torque, diss_friction = wall_friction_terms(jnp.sum(vel * e_phi, -1), spin[0], diameter, mass,
                                                                 *pushes, params)
         f_wall = f_wall + f_tan[..., None] * e_phi
@@ -149,8 +178,8 @@ def evaluate(source, neighbors, pos, vel, active, diameter, mass, params: Params
         extra = dict(torque=(torque + wall_torque) * act, spring=spring, spring_removed=removed)
     if f_wall is not None:
         f_contacts = f_pair + f_wall
-    f_gravity = -(params.gravity * mass * act)[..., None] * params.surface.up_tangent(pos)
-    e_gravity = jnp.sum(params.gravity * mass * act * params.surface.height(pos))
+    f_gravity = -(params.gravity * mass * act)[..., None] * surface.up_tangent(pos)
+    e_gravity = jnp.sum(params.gravity * mass * act * surface.height(pos))
     return Interactions(
         force=(f_contacts + f_gravity) * act[..., None],
         dissipated_power=diss_pair + diss_wall,
@@ -167,19 +196,54 @@ def evaluate(source, neighbors, pos, vel, active, diameter, mass, params: Params
     )
 
 
+class ModelParts(NamedTuple):
+    """The parts of a force model for one evaluation: the surface (built on the call's radius leaf), the boundary,
+    the elastic law and the ablation strategy."""
+
+    surface: Surface
+    boundary: Any
+    law: Any
+    ablation: Ablation
+
+
 @dataclasses.dataclass(frozen=True)
 class ForceModel:
     """The model's forces over one pair source, as ``(init, apply)`` (module docstring).
 
-    pairs   a pair source (:mod:`sphere_md.pair_sources`), or None: then each call takes the source its state
-            implies (:func:`sphere_md.pair_sources.source_for`: all pairs for None, a given list as it is), the
-            default of an integrator used on its own
+    pairs     a pair source (:mod:`sphere_md.pair_sources`), or None: then each call takes the source its state
+              implies (:func:`sphere_md.pair_sources.source_for`: all pairs for None, a given list as it is), the
+              default of an integrator used on its own
+    surface   a surface class of :data:`sphere_md.surfaces.SURFACES` (its traced radius is the call's), or None
+    boundary  :class:`sphere_md.boundaries.Parallels` or :class:`~sphere_md.boundaries.NoWalls`, or None
+    law       an elastic law of :data:`sphere_md.contact_laws.CONTACT_LAWS`, or None
+    ablation  an :class:`sphere_md.ablations.Ablation` strategy, or None
+    A part left None is the one the call's ``params`` names; a part given must agree with it (:meth:`parts`).
 
     The state is the source's: None for all pairs, the :class:`sphere_md.neighbors.NeighborList` for a list.
     Frozen and hashable: an integrator built over an equal model is the same static object (one compilation).
     """
 
     pairs: AllPairs | VerletList | None = None
+    surface: type | None = None
+    boundary: type | None = None
+    law: type | None = None
+    ablation: Ablation | None = None
+
+    def parts(self, params: Params) -> ModelParts:
+        """The surface, boundary, law and ablation an evaluation with ``params`` uses: the model's, each checked
+        against the one ``params`` names (ValueError, one line, on a disagreement: Params is what the files
+        record), and those params name where the model leaves a part out.  On a flat surface every ablation is the
+        correct model (:func:`sphere_md.ablations.ablation_of`)."""
+        surface = params.surface
+        named = (type(surface), boundary_of(params), contact_law(params), ABLATION_RULES[params.ablation])
+        given = (self.surface, self.boundary, self.law, self.ablation)
+        for what, mine, theirs, label in zip(("surface", "boundary", "contact law", "ablation"), given, named,
+                                             (params.surface_name, _name(named[1]), params.contact_law,
+                                              params.ablation), strict=True):
+            if mine is not None and mine is not theirs and mine != theirs:
+                raise ValueError(f"this force model's {what} is {_name(mine)!r} and the Params it is evaluated "
+                                 f"with name {label!r}: build the Params with the same {what}")
+        return ModelParts(surface, named[1], named[2], ablation_of(params))
 
     def source(self, state):
         return source_for(state.neighbors if isinstance(state, ContactState) else state) if self.pairs is None \
@@ -212,8 +276,9 @@ class ForceModel:
                                  "omega_half, dt)")
             omega, v_half, omega_half, dt = spin
             return evaluate(self.source(state), state.neighbors, pos, vel, active, diameter, mass, params, t,
-                            (omega, v_half, omega_half, state.springs.xi, dt))
-        return evaluate(self.source(state), state, pos, vel, active, diameter, mass, params, t, spin)
+                            (omega, v_half, omega_half, state.springs.xi, dt), self.parts(params))
+        return evaluate(self.source(state), state, pos, vel, active, diameter, mass, params, t, spin,
+                        self.parts(params))
 
     def apply(self, state, pos, vel, active, diameter, mass, params: Params, t, spin=None):
         """(the :class:`Interactions` at ``pos``, the state after the evaluation): :meth:`update` there, then
@@ -224,3 +289,39 @@ class ForceModel:
             springs = state.springs
             state = ContactState(state.neighbors, ContactHistory(springs.pair_i, springs.pair_j, inter.spring))
         return inter, state
+
+
+def _name(part) -> str:
+    return str(getattr(part, "name", getattr(part, "__name__", part)))
+
+
+def force_model(surface=None, boundary=None, law=None, pairs=None, ablation=None) -> ForceModel:
+    """A :class:`ForceModel` from its parts (module docstring), each an object or its name (None: the Params'):
+
+    surface   a :data:`sphere_md.surfaces.SURFACES` class, an instance of one, or a name ("band", "strip",
+              "sphere-full")
+    boundary  :class:`sphere_md.boundaries.Parallels` / :class:`~sphere_md.boundaries.NoWalls`, or "parallels" /
+              "none"
+    law       a :data:`sphere_md.contact_laws.CONTACT_LAWS` law or its name ("linear", "hertz")
+    pairs     a pair source (:class:`AllPairs`, :class:`VerletList`)
+    ablation  an :class:`sphere_md.ablations.Ablation` or its ``--ablation`` name
+    """
+    def pick(value, table, what):
+        if value is None or not isinstance(value, str):
+            return value
+        if value not in table:
+            raise ValueError(f"{what} must be one of {', '.join(table)}, got {value!r}")
+        return table[value]
+
+    surface = pick(surface, SURFACES, "surface")
+    if surface is not None and not isinstance(surface, type):
+        surface = type(surface)
+    return ForceModel(pairs=pairs, surface=surface,
+                      boundary=pick(boundary, {"parallels": Parallels, "none": NoWalls}, "boundary"),
+                      law=pick(law, CONTACT_LAWS, "law"), ablation=pick(ablation, ABLATION_RULES, "ablation"))
+
+
+def force_model_of(params: Params, pairs=None) -> ForceModel:
+    """The force model ``params`` describes, every part named (its surface, boundary, law and ablation)."""
+    return ForceModel(pairs=pairs, surface=type(params.surface), boundary=boundary_of(params),
+                      law=contact_law(params), ablation=ABLATION_RULES[params.ablation])

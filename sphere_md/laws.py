@@ -31,7 +31,8 @@ def pair_constants(diam_i, diam_j, mass_i, mass_j):
     return 0.5 * (diam_i + diam_j), 2.0 * mass_i * mass_j / (mass_i + mass_j)
 
 
-def contact_pair_terms(pos_i, pos_j, vel_i, vel_j, diam_i, diam_j, mass_i, mass_j, pair_mask, params: Params):
+def contact_pair_terms(pos_i, pos_j, vel_i, vel_j, diam_i, diam_j, mass_i, mass_j, pair_mask, params: Params,
+                       law=None):
     """The disk-disk law for a batch of (i, j) rows, broadcast over leading axes (the correct law; the ablations
     evaluated from each end are :func:`sphere_md.ablations.ablated_pair_end`).
 
@@ -45,7 +46,7 @@ def contact_pair_terms(pos_i, pos_j, vel_i, vel_j, diam_i, diam_j, mass_i, mass_
     touching = pair_mask & (overlap > 0)
     s_dot = -jnp.sum(vel_i * t_ij, -1) - jnp.sum(vel_j * t_ji, -1)
     v_s = jnp.sum((vel_i - vel_j) * b, -1)
-    elastic, energy, normal, shear = normal_and_shear(overlap, touching, s_dot, v_s, m_e, params)
+    elastic, energy, normal, shear = normal_and_shear(overlap, touching, s_dot, v_s, m_e, params, law)
     normal_dissipative = normal - elastic
     shear_force = shear[..., None] * b
     force = -normal[..., None] * t_ij + shear_force
@@ -55,7 +56,7 @@ def contact_pair_terms(pos_i, pos_j, vel_i, vel_j, diam_i, diam_j, mass_i, mass_
 
 
 def contact_pair_forces(pos_i, pos_j, vel_i, vel_j, diam_i, diam_j, mass_i, mass_j, pair_mask, params: Params,
-                        spin=None, constants=None):
+                        spin=None, constants=None, law=None):
     """The disk-disk law evaluated once per unordered pair (i, j), for both disks (the half-list pair loop).
 
     The same law as :func:`contact_pair_terms` (module docstring), with one geometry evaluation for the pair:
@@ -77,6 +78,7 @@ def contact_pair_forces(pos_i, pos_j, vel_i, vel_j, diam_i, diam_j, mass_i, mass
 
     ``constants`` = (d_ij, m_e) of each pair (:func:`pair_constants`), precomputed (then diam_* and mass_* are
     not used): the neighbor list keeps them between rebuilds (:class:`sphere_md.neighbors.PairTable`).
+    ``law``: the elastic law, as for :func:`normal_and_shear`.
     """
     s, t_ij, t_ji, b = params.surface.pair_geometry(pos_i, pos_j)
     d_ij, m_e = pair_constants(diam_i, diam_j, mass_i, mass_j) if constants is None else constants
@@ -86,7 +88,7 @@ def contact_pair_forces(pos_i, pos_j, vel_i, vel_j, diam_i, diam_j, mass_i, mass
     v_s = jnp.sum((vel_i - vel_j) * b, -1)
     ratio = jnp.where(touching, overlap / d_ij, 0.0)
     if spin is None:
-        elastic, energy, normal, shear = normal_and_shear(overlap, touching, s_dot, v_s, m_e, params)
+        elastic, energy, normal, shear = normal_and_shear(overlap, touching, s_dot, v_s, m_e, params, law)
         shear_power = shear * v_s
         extra = ()
     else:
@@ -94,7 +96,7 @@ def contact_pair_forces(pos_i, pos_j, vel_i, vel_j, diam_i, diam_j, mass_i, mass
         arm = params.surface.lever_arm(s)
         v_s = v_s + arm * (omega_i + omega_j)
         v_s_half = jnp.sum((v_half_i - v_half_j) * b, -1) + arm * (omega_half_i + omega_half_j)
-        elastic, energy, normal, _ = normal_and_shear(overlap, touching, s_dot, v_s, m_e, params)
+        elastic, energy, normal, _ = normal_and_shear(overlap, touching, s_dot, v_s, m_e, params, law)
         # A spring exists while in contact and for the evaluation at which its contact opens (then reset, its
         # energy removed); pairs that were not touching have none (xi_old = 0 stays 0).
         xi_half = jnp.where(touching | (xi_old != 0), xi_old + dt * v_s_half, 0.0)
@@ -109,9 +111,12 @@ def contact_pair_forces(pos_i, pos_j, vel_i, vel_j, diam_i, diam_j, mass_i, mass
     return (force_i, force_j, pair_power, energy, touching, ratio) + extra
 
 
-def normal_and_shear(overlap, touching, s_dot, v_s, m_e, params: Params):
-    """(elastic part K_n delta, elastic energy, F_n, F_s) of touching pairs (0 elsewhere); module docstring."""
-    elastic, energy = contact_law(params).elastic(params.k_n, overlap, touching)
+def normal_and_shear(overlap, touching, s_dot, v_s, m_e, params: Params, law=None):
+    """(elastic part K_n delta, elastic energy, F_n, F_s) of touching pairs (0 elsewhere); module docstring.
+
+    ``law`` is the elastic law (:mod:`sphere_md.contact_laws`), the force model's
+    (:class:`sphere_md.forces.ForceModel`); None: the one ``params.contact_law`` names."""
+    elastic, energy = (contact_law(params) if law is None else law).elastic(params.k_n, overlap, touching)
     normal = elastic - m_e * params.gamma_n * s_dot
     if params.clamp_normal:
         normal = jnp.maximum(normal, 0.0)

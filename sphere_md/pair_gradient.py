@@ -52,18 +52,20 @@ from sphere_md.params import Params
 DEFAULT_BLOCKS = 4
 
 
-def all_pairs_blocked_backward(pos, vel, active, diameter, mass, params: Params, blocks: int = DEFAULT_BLOCKS):
-    """:func:`sphere_md.pair_loops.all_pairs` (same outputs) with the chunked reverse-mode derivative above."""
-    return _blocked(blocks, pos, vel, active, diameter, mass, params)
+def all_pairs_blocked_backward(pos, vel, active, diameter, mass, params: Params, blocks: int = DEFAULT_BLOCKS,
+                               law=None):
+    """:func:`sphere_md.pair_loops.all_pairs` (same outputs) with the chunked reverse-mode derivative above
+    (``law``: the elastic law, as for :func:`sphere_md.laws.normal_and_shear`)."""
+    return _blocked(blocks, law, pos, vel, active, diameter, mass, params)
 
 
-@functools.partial(jax.custom_vjp, nondiff_argnums=(0,))
-def _blocked(blocks, pos, vel, active, diameter, mass, params):
-    return all_pairs(pos, vel, active, diameter, mass, params)
+@functools.partial(jax.custom_vjp, nondiff_argnums=(0, 1))
+def _blocked(blocks, law, pos, vel, active, diameter, mass, params):
+    return all_pairs(pos, vel, active, diameter, mass, params, law=law)
 
 
-def _forward(blocks, pos, vel, active, diameter, mass, params):
-    return all_pairs(pos, vel, active, diameter, mass, params), (pos, vel, active, diameter, mass, params)
+def _forward(blocks, law, pos, vel, active, diameter, mass, params):
+    return all_pairs(pos, vel, active, diameter, mass, params, law=law), (pos, vel, active, diameter, mass, params)
 
 
 def _pair_chunks(n: int, blocks: int):
@@ -80,16 +82,16 @@ def _pair_chunks(n: int, blocks: int):
     return first.reshape(chunks, size), second.reshape(chunks, size), valid.reshape(chunks, size)
 
 
-def _chunk_terms(pos_i, pos_j, vel_i, vel_j, diam_i, diam_j, mass_i, mass_j, pair_mask, params):
+def _chunk_terms(pos_i, pos_j, vel_i, vel_j, diam_i, diam_j, mass_i, mass_j, pair_mask, params, law=None):
     """(F_ij on i (C, 3), F_ji on j (C, 3), P_c, U_c) of one chunk of unordered pairs: the law once per pair
     (:func:`sphere_md.laws.contact_pair_forces`), P_c = -sum of the pairs' dissipative power, U_c = sum of
     their elastic energy (each pair once, as all_pairs' halved double sum)."""
     force_i, force_j, pair_power, energy, _, _ = contact_pair_forces(
-        pos_i, pos_j, vel_i, vel_j, diam_i, diam_j, mass_i, mass_j, pair_mask, params)
+        pos_i, pos_j, vel_i, vel_j, diam_i, diam_j, mass_i, mass_j, pair_mask, params, law=law)
     return force_i, force_j, -jnp.sum(pair_power), jnp.sum(energy)
 
 
-def _backward(blocks, residuals, cotangents):
+def _backward(blocks, law, residuals, cotangents):
     pos, vel, active, diameter, mass, params = residuals
     g_force, g_dissipated, g_energy = cotangents[0], cotangents[1], cotangents[2]
     n = pos.shape[0]
@@ -99,7 +101,7 @@ def _backward(blocks, residuals, cotangents):
         i, j, ok = chunk
         pair_mask = ok & active[i] & active[j]
         primals = (pos[i], pos[j], vel[i], vel[j], diameter[i], diameter[j], mass[i], mass[j], params)
-        _, pullback = jax.vjp(lambda *a: _chunk_terms(*a[:8], pair_mask, a[8]), *primals)
+        _, pullback = jax.vjp(lambda *a: _chunk_terms(*a[:8], pair_mask, a[8], law), *primals)
         g_pi, g_pj, g_vi, g_vj, g_di, g_dj, g_mi, g_mj, g_params = pullback(
             (g_force[i], g_force[j], g_dissipated, g_energy))
         g_pos, g_vel, g_diameter, g_mass, g_total_params = total

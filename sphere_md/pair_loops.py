@@ -7,6 +7,8 @@ derivatives); :mod:`sphere_md.neighbors` gives the O(N) loop with the same outpu
 
 from __future__ import annotations
 
+import functools
+
 import jax.numpy as jnp
 
 from sphere_md import ablations
@@ -14,7 +16,7 @@ from sphere_md.laws import contact_pair_terms, normal_and_shear, pair_constants
 from sphere_md.params import Params
 
 
-def all_pairs(pos, vel, active, diameter, mass, params: Params, frames=None):
+def all_pairs(pos, vel, active, diameter, mass, params: Params, frames=None, law=None, ablation=None):
     """The pair loop over all N^2 ordered pairs (i != j, both active); :func:`interactions` uses it by default.
 
     Returns (force (N, 3), dissipated power, elastic energy, n_contacts, (max_overlap_ratio, its disk),
@@ -23,22 +25,26 @@ def all_pairs(pos, vel, active, diameter, mass, params: Params, frames=None):
     ablation's, the dissipated power, energy, contacts and overlap the correct law's at the same state,
     max_pair_power the ablated law's, and the last pair its extra power sum_i (F_i^ablation - F_i^correct) . v_i
     and the chord family's radial load sum_j F_n,ij sin(a_ij) per disk (zeros for the correct law).
+
+    ``law`` and ``ablation``: the force model's elastic law and ablation strategy (:class:`sphere_md.forces.ForceModel`;
+    None: those ``params`` names).
     """
     n = pos.shape[0]
     pair_mask = active[:, None] & active[None, :] & ~jnp.eye(n, dtype=bool)
-    if ablations.is_per_end(params):
+    ablation = ablations.ablation_of(params) if ablation is None else ablation
+    if ablation.per_end:
         d_ij, m_e = pair_constants(diameter[:, None], diameter[None, :], mass[:, None], mass[None, :])
         fi = (frames[0][:, None, :], frames[1][:, None, :])
         fj = (frames[0][None, :, :], frames[1][None, :, :])
         force, power, energy, touching, ratio, extra_power, radial, law_power = ablations.ablated_pair_end(
             pos[:, None, :], pos[None, :, :], vel[:, None, :], vel[None, :, :], d_ij, m_e, pair_mask, params, fi, fj,
-            normal_and_shear)
+            functools.partial(normal_and_shear, law=law), ablation)
         return (jnp.sum(force, axis=1), -jnp.sum(power), 0.5 * jnp.sum(energy), jnp.sum(touching) // 2,
                 deepest(jnp.triu(ratio, 1).reshape(-1), n), jnp.max(law_power + law_power.T, initial=0.0),
                 (jnp.sum(extra_power), jnp.sum(radial, axis=1)))
     force, power, energy, touching, ratio = contact_pair_terms(
         pos[:, None, :], pos[None, :, :], vel[:, None, :], vel[None, :, :],
-        diameter[:, None], diameter[None, :], mass[:, None], mass[None, :], pair_mask, params)
+        diameter[:, None], diameter[None, :], mass[:, None], mass[None, :], pair_mask, params, law)
     pair_power = power + power.T
     return (jnp.sum(force, axis=1), -jnp.sum(power), 0.5 * jnp.sum(energy),
             jnp.sum(touching) // 2, deepest(jnp.triu(ratio, 1).reshape(-1), n), jnp.max(pair_power, initial=0.0),

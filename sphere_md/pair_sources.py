@@ -4,7 +4,7 @@ A pair source is a small frozen (hashable, static) object with three jobs:
 
     state = source.init(state, pos, active, diameter, mass, params)     # its state built at pos
     state = source.update(state, pos, active, diameter, mass, params)   # its state made valid at pos
-    terms = source.pair_loop(state, pos, vel, active, diameter, mass, params, frames, spin)
+    terms = source.pair_loop(state, pos, vel, active, diameter, mass, params, frames, spin, law, ablation)
 
 ``update`` is called at the positions of a force evaluation, before ``pair_loop`` there (by
 :meth:`sphere_md.forces.ForceModel.apply`), so a list that the integrator's drift moved is valid where it is
@@ -89,14 +89,15 @@ class AllPairs:
             raise ValueError("the all-pairs source keeps no neighbor list: got one (use VerletList)")
         return None
 
-    def pair_loop(self, state, pos, vel, active, diameter, mass, params: Params, frames=None, spin=None):
+    def pair_loop(self, state, pos, vel, active, diameter, mass, params: Params, frames=None, spin=None, law=None,
+                  ablation=None):
         del state
         if spin is not None:
             raise ValueError("the model with spin keeps its tangential springs per neighbor-list pair: pass neighbors")
         # the blocked backward has no per-end (ablated) form: those laws keep JAX's own transpose
         if self.backward == "blocked" and frames is None:
-            return all_pairs_blocked_backward(pos, vel, active, diameter, mass, params)
-        return all_pairs(pos, vel, active, diameter, mass, params, frames)
+            return all_pairs_blocked_backward(pos, vel, active, diameter, mass, params, law=law)
+        return all_pairs(pos, vel, active, diameter, mass, params, frames, law, ablation)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -132,8 +133,9 @@ class VerletList:
             return state
         return nl.update(state, pos, active, params, self.axis_name, statics=(diameter, mass))
 
-    def pair_loop(self, state, pos, vel, active, diameter, mass, params: Params, frames=None, spin=None):
-        return nl.neighbor_pairs(pos, vel, active, diameter, mass, params, state, frames, spin)
+    def pair_loop(self, state, pos, vel, active, diameter, mass, params: Params, frames=None, spin=None, law=None,
+                  ablation=None):
+        return nl.neighbor_pairs(pos, vel, active, diameter, mass, params, state, frames, spin, law, ablation)
 
 
 def source_for(neighbors, backward: str = "autodiff"):

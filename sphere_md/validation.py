@@ -18,12 +18,12 @@ import jax
 import numpy as np
 
 from sphere_md.ablations import ABLATION_RULES
+from sphere_md.contact_laws import CONTACT_LAWS as REGISTERED_LAWS
 from sphere_md.contact_laws import damped_oscillator_time
 from sphere_md.initial import FORCED_AREA_FRACTION, MAX_AREA_FRACTION, area_fraction
 from sphere_md.inputs import InputError, _number, check_int, check_range  # noqa: F401  (re-exported)
 from sphere_md.params import (
     ABLATIONS,
-    CONTACT_LAWS,
     Params,
     contact_time,
     pair_contact_time,
@@ -45,8 +45,8 @@ def validate_params(params: Params) -> Params:
     check_range("gravity", params.gravity)
     check_range("drive_amplitude", params.drive_amplitude, 0.0)
     check_range("drive_frequency", params.drive_frequency, 0.0)
-    if params.contact_law not in CONTACT_LAWS:
-        raise InputError(f"contact_law must be one of {', '.join(CONTACT_LAWS)}, got {params.contact_law!r}")
+    if params.contact_law not in REGISTERED_LAWS:     # the registry, laws added by contact_laws.register included
+        raise InputError(f"contact_law must be one of {', '.join(REGISTERED_LAWS)}, got {params.contact_law!r}")
     if params.ablation not in ABLATIONS:
         raise InputError(f"ablation must be one of {', '.join(ABLATIONS)}, got {params.ablation!r}")
     if params.ablation != "none" and params.spin:

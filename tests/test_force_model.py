@@ -6,6 +6,8 @@ brought up to date where the forces are evaluated and a non-refreshing one is no
 integrator, the backward rule chosen reaches the pair loop of a run, and what cannot work is refused.
 """
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -106,3 +108,104 @@ def test_what_cannot_work_is_refused_with_one_line():
     with pytest.raises(ValueError, match="has no factory over a force model"):
         run_integrator(mine, nbrs)
     assert run_integrator(mine, None) is mine
+
+
+class _StiffLinear:
+    """A law of one's own for the tests: F = 2 K_n delta, which is the linear law at twice K_n."""
+
+    name = "test-stiff-linear"
+    energy_exponent = 2.0
+
+    @staticmethod
+    def elastic(k_n, overlap, touching):
+        delta = jnp.where(touching, overlap, 0.0)
+        return (2.0 * k_n) * delta, 0.5 * (2.0 * k_n) * delta * delta
+
+    @staticmethod
+    def contact_time(k_n, gamma_n, mass=1.0, speed=None):
+        from sphere_md.contact_laws import LinearLaw
+
+        return LinearLaw.contact_time(2.0 * k_n, gamma_n, mass, speed)
+
+    @staticmethod
+    def restitution(k_n, gamma_n, mass=1.0, speed=None):
+        from sphere_md.contact_laws import LinearLaw
+
+        return LinearLaw.restitution(2.0 * k_n, gamma_n, mass, speed)
+
+
+@pytest.fixture
+def stiff_law():
+    from sphere_md.contact_laws import CONTACT_LAWS, register
+
+    law = register(_StiffLinear)
+    yield law
+    CONTACT_LAWS.pop(law.name)
+
+
+def test_a_registered_law_runs_through_every_pair_loop_and_the_time_step_rule(stiff_law):
+    """A law added with contact_laws.register and named in Params reaches the all-pairs loop, the list's loop,
+    the blocked backward's forward pass and the time-step rule without an edit to the force code: F = 2 K delta at
+    K_n = 1000 gives the linear law's forces, energy and contact time at K_n = 2000 (bit for bit: doubling is
+    exact), and the same run of 40 steps.  A second law of the same name is refused."""
+    from sphere_md.boundaries import near_walls
+    from sphere_md.contact_laws import register
+    from sphere_md.params import pair_contact_time
+
+    params, state, pos, vel = _packed()
+    pos = params.surface.drift(pos, vel / jnp.linalg.norm(vel, axis=-1, keepdims=True), jnp.zeros_like(vel), 0.3)[0]
+    mine = params.replace(contact_law=stiff_law.name, k_n=1000.0).astype(jnp.float64)
+    linear = params.replace(k_n=2000.0).astype(jnp.float64)
+    # the walls' spring is K_n's, not the law's: only disks away from the parallels take part
+    active = state.active & ~near_walls(pos, state.active, state.diameter, params, 0.5)
+    state = state._replace(active=active) if hasattr(state, "_replace") else dataclasses.replace(state, active=active)
+    args = (pos, vel, active, state.diameter, state.mass)
+    nbrs = ForceModel(VerletList()).init(nl.allocate(pos, active, state.diameter, linear), pos, active,
+                                         state.diameter, state.mass, linear)
+    for model, neighbors in ((ForceModel(AllPairs()), None), (ForceModel(AllPairs("blocked")), None),
+                             (ForceModel(VerletList(refresh=False)), nbrs)):
+        a = jax.jit(model.evaluate)(neighbors, *args, mine, 0.0)
+        b = jax.jit(model.evaluate)(neighbors, *args, linear, 0.0)
+        assert int(a.n_contacts) > 5
+        np.testing.assert_array_equal(a.force, b.force)
+        assert float(a.potential_energy) == float(b.potential_energy)
+    assert float(pair_contact_time(mine)) == float(pair_contact_time(linear))
+    runs = [jax.jit(lambda c, p: scan_records(c, p, jnp.asarray(1e-3), jnp.asarray(0.0), integrator="verlet",
+                                              n_records=4, record_every=10))(initial_carry(state, p, "verlet"), p)
+            for p in (mine, linear)]
+    for x, y in zip(jax.tree_util.tree_leaves(runs[0]), jax.tree_util.tree_leaves(runs[1]), strict=True):
+        np.testing.assert_array_equal(x, y)
+    assert float(jnp.max(runs[0][1]["kinetic_energy"])) > 0
+    with pytest.raises(ValueError, match="registered already"):
+        register(type("Other", (_StiffLinear,), {}))
+
+
+def test_a_model_built_from_parts_is_the_params_model_and_disagreements_are_refused():
+    """force_model(surface, boundary, law, pairs, ablation) names the parts of a model; built from the parts Params
+    names it is the same static object's equal as force_model_of(params) and gives the same forces as the bare
+    ForceModel (which takes every part from params); a part that disagrees with the Params evaluated is refused
+    with one line naming both (Params is what the files record)."""
+    from sphere_md.ablations import ABLATION_RULES
+    from sphere_md.boundaries import NoWalls, Parallels
+    from sphere_md.contact_laws import HertzLaw, LinearLaw
+    from sphere_md.forces import force_model, force_model_of
+    from sphere_md.surfaces.sphere import Sphere
+
+    params, state, pos, vel = _packed(n=40)
+    named = force_model("band", "parallels", "linear", AllPairs(), "none")
+    built = force_model(Sphere, Parallels, LinearLaw, AllPairs(), ABLATION_RULES["none"])
+    assert named == built == force_model_of(params, AllPairs()) and hash(named) == hash(built)
+    assert get_integrator("verlet", named) is get_integrator("verlet", built)
+    args = (None, pos, vel, state.active, state.diameter, state.mass, params, 0.0)
+    a, b = jax.jit(named.evaluate)(*args), jax.jit(ForceModel(AllPairs()).evaluate)(*args)
+    for x, y in zip(jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b), strict=True):
+        np.testing.assert_array_equal(x, y)
+    for model, what in ((force_model(surface="strip"), "surface is 'strip'"),
+                        (force_model(law=HertzLaw), "contact law is 'hertz'"),
+                        (force_model(boundary=NoWalls), "boundary is 'NoWalls'"),
+                        (force_model(ablation="radial-to-tangential"), "ablation is 'radial-to-tangential'")):
+        with pytest.raises(ValueError, match=what) as error:
+            model.evaluate(*args)
+        assert "\n" not in str(error.value)
+    with pytest.raises(ValueError, match="law must be one of"):
+        force_model(law="cubic")

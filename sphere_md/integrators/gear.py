@@ -66,7 +66,6 @@ import jax
 import jax.numpy as jnp
 
 from sphere_md._pytree import dataclass
-from sphere_md.ablations import ablation_of
 from sphere_md.backend import safe_norm
 from sphere_md.forces import ForceModel
 from sphere_md.integrators.base import Bound, Integrator, StepInfo, register
@@ -113,7 +112,7 @@ def coordinate_acceleration(q, q_dot, active, diameter, mass, params: Params, t,
     With an ablation, the returned interactions' ``force`` and ``ablation_power`` include the integrator's part
     (the radial-to-tangential thrust, the no-connection power; module docstring).
     """
-    ablation = ablation_of(params)
+    ablation = forces.parts(params).ablation
     if ablation.verlet_only:
         raise ValueError(f"the {params.ablation} ablation is a velocity rewrite of Verlet's kicks with no "
                          "continuous-time form: Gear cannot carry it (use the verlet integrator)")

@@ -37,7 +37,7 @@ import jax.numpy as jnp
 
 from sphere_md import rotation
 from sphere_md._pytree import dataclass
-from sphere_md.ablations import ablation_of, chord_kick
+from sphere_md.ablations import chord_kick
 from sphere_md.forces import ContactState, ForceModel
 from sphere_md.integrators.base import Bound, Integrator, StepInfo, register
 from sphere_md.params import Params
@@ -125,17 +125,17 @@ def init(state: State, params: Params, t=0.0, neighbors=None, forces: ForceModel
                        inter.radial_load, spin)
 
 
-def _drift(carry: VerletCarry, v_half, params: Params, dt, omega_half=None):
+def _drift(carry: VerletCarry, v_half, params: Params, dt, omega_half=None, coordinate: bool = False):
     """(positions, v_half, a_old) after the drift: the surface's free flight (the geodesic on the sphere, the
     straight line on the strip), on a curved surface the coordinate drift of the no-connection ablation, or with
-    spin on it the rotation about J."""
+    spin on it the rotation about J (``coordinate``: the ablation's strategy asks for the coordinate drift)."""
     surface = params.surface
     if not surface.curved:
         return surface.drift(carry.pos, v_half, carry.accel, dt)
     if omega_half is not None:
         return rotation.spin_drift(carry.pos, v_half, carry.accel, omega_half, carry.mass, carry.diameter,
                                    params.radius, dt)
-    if ablation_of(params).coordinate_drift:
+    if coordinate:
         return coordinate_drift(carry.pos, v_half, carry.accel, params.radius, dt)
     return surface.drift(carry.pos, v_half, carry.accel, dt)
 
@@ -151,22 +151,22 @@ def step(carry: VerletCarry, params: Params, t, dt, neighbors=None, second_order
     """
     if params.spin:
         return _step_spin(carry, params, t, dt, neighbors, second_order_velocity, forces)
-    ablation = ablation_of(params)
+    ablation = forces.parts(params).ablation
     chord = ablation.chord
     gained = jnp.zeros((), carry.pos.dtype)          # KE an ablation's velocity rewrites add in this step
     v_half = carry.vel + 0.5 * dt * carry.accel
     if chord:
-        v_half, kick = chord_kick(v_half, carry.radial_load, carry.mass, carry.active, 0.5 * dt, params.ablation)
+        v_half, kick = chord_kick(v_half, carry.radial_load, carry.mass, carry.active, 0.5 * dt, ablation)
         gained = gained + kick
     v_before_drift = v_half
-    pos, v_half, accel_old = _drift(carry, v_half, params, dt)
+    pos, v_half, accel_old = _drift(carry, v_half, params, dt, coordinate=ablation.coordinate_drift)
     if ablation.coordinate_drift:
         # the coordinate drift keeps (theta', phi'), not |v|: its KE change is the ablation's
         gained = gained + 0.5 * jnp.sum(jnp.where(carry.active, carry.mass * (
             jnp.sum(v_half * v_half, -1) - jnp.sum(v_before_drift * v_before_drift, -1)), 0.0))
     v_pred = v_half
     if chord and second_order_velocity:
-        v_pred = chord_kick(v_pred, carry.radial_load, carry.mass, carry.active, 0.5 * dt, params.ablation)[0]
+        v_pred = chord_kick(v_pred, carry.radial_load, carry.mass, carry.active, 0.5 * dt, ablation)[0]
     v_pred = v_pred + 0.5 * dt * accel_old if second_order_velocity else v_pred
     # The drift's outputs materialised before the pair loop gathers them (else the drift is fused into the gathers
     # and recomputed per pair slot); see sphere_md.surfaces.sphere.geodesic_drift.
@@ -175,7 +175,7 @@ def step(carry: VerletCarry, params: Params, t, dt, neighbors=None, second_order
     accel = inter.force / carry.mass[..., None]
     vel = v_half
     if chord:   # rewrite, then kick: the mirror image of the first half (a symmetric, second-order splitting)
-        vel, kick = chord_kick(vel, inter.radial_load, carry.mass, carry.active, 0.5 * dt, params.ablation)
+        vel, kick = chord_kick(vel, inter.radial_load, carry.mass, carry.active, 0.5 * dt, ablation)
         gained = gained + kick
     vel = vel + 0.5 * dt * accel
     info = StepInfo(0.5 * dt * (carry.dissipated_power + inter.dissipated_power),

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import functools
+
 import jax
 import jax.numpy as jnp
 
@@ -14,7 +16,8 @@ from sphere_md.pair_loops import deepest, no_ablation
 from sphere_md.params import Params
 
 
-def neighbor_pairs(pos, vel, active, diameter, mass, params: Params, idx, frames=None, spin=None):
+def neighbor_pairs(pos, vel, active, diameter, mass, params: Params, idx, frames=None, spin=None, law=None,
+                   ablation=None):
     """The pair loop over a neighbor list: the same outputs as :func:`sphere_md.pair_loops.all_pairs`.
 
     ``idx`` is a :class:`NeighborList` (its half list ``pair_i``, ``pair_j`` is used) or a dense symmetric
@@ -31,6 +34,9 @@ def neighbor_pairs(pos, vel, active, diameter, mass, params: Params, idx, frames
     ``spin`` = (omega, v_half, omega_half, xi, dt) (per disk, and xi per slot of the list's half list) for
     the model with spin (:mod:`sphere_md.rotation`): then an eighth output (torque (N,), xi after the step
     (P,), spring energy removed by resets) follows, and the energy includes the springs'.
+
+    ``law`` and ``ablation``: the force model's elastic law and ablation strategy (None: those ``params`` names;
+    the ablation is evaluated from each end when ``frames`` are given).
     """
     table = None
     if isinstance(idx, NeighborList):
@@ -55,9 +61,9 @@ def neighbor_pairs(pos, vel, active, diameter, mass, params: Params, idx, frames
             xi = xi[order]
         spin_pairs = (omega[i], omega[j], v_half[i], v_half[j], omega_half[i], omega_half[j], xi, dt)
     if frames is not None:   # an ablation evaluated from each end (sphere_md.ablations), with the disks' own frames
-        return _ablated_pairs(pos, vel, params, table, i, j, pair_mask, fi, fj, n)
+        return _ablated_pairs(pos, vel, params, table, i, j, pair_mask, fi, fj, n, law, ablation)
     terms = contact_pair_forces(pos[i], pos[j], vel[i], vel[j], None, None, None, None, pair_mask, params,
-                                spin=spin_pairs, constants=(table.contact_diameter, table.effective_mass))
+                                spin=spin_pairs, constants=(table.contact_diameter, table.effective_mass), law=law)
     # Materialise the pair terms once: otherwise XLA fuses the whole pair chain (gathers, geometry, law) into
     # each of the reductions below and recomputes it for every one that a caller keeps.
     terms = jax.lax.optimization_barrier(terms)
@@ -77,14 +83,15 @@ def neighbor_pairs(pos, vel, active, diameter, mass, params: Params, idx, frames
     return out + ((torque, xi_new, jnp.sum(removed)),)
 
 
-def _ablated_pairs(pos, vel, params: Params, table, i, j, pair_mask, frames_i, frames_j, n):
+def _ablated_pairs(pos, vel, params: Params, table, i, j, pair_mask, frames_i, frames_j, n, law=None, ablation=None):
     """:func:`neighbor_pairs` for an ablation evaluated from each end: the law once from i and once from j
     (:func:`sphere_md.ablations.ablated_pair_end`); the outputs of :func:`sphere_md.pair_loops.all_pairs`."""
     constants = (table.contact_diameter, table.effective_mass)
+    law_fn = functools.partial(normal_and_shear, law=law)
     end_i = ablated_pair_end(pos[i], pos[j], vel[i], vel[j], *constants, pair_mask, params, frames_i, frames_j,
-                             normal_and_shear)
+                             law_fn, ablation)
     end_j = ablated_pair_end(pos[j], pos[i], vel[j], vel[i], *constants, pair_mask, params, frames_j, frames_i,
-                             normal_and_shear)
+                             law_fn, ablation)
     force = jnp.zeros((n, 3), pos.dtype).at[i].add(end_i[0]).at[j].add(end_j[0])
     radial = jnp.zeros((n,), pos.dtype).at[i].add(end_i[6]).at[j].add(end_j[6])
     law_power = jnp.where(pair_mask, end_i[7] + end_j[7], 0.0)
