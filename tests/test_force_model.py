@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 
 from sphere_md import neighbors as nl
+from sphere_md.contact_laws import LinearLaw
 from sphere_md.forces import AllPairs, ForceModel, VerletList, interactions
 from sphere_md.initial import random_state
 from sphere_md.integrators import Integrator, get_integrator
@@ -111,27 +112,15 @@ def test_what_cannot_work_is_refused_with_one_line():
 
 
 class _StiffLinear:
-    """A law of one's own for the tests: F = 2 K_n delta, which is the linear law at twice K_n."""
+    """A law of one's own for the tests: F = 2 K_n delta, the linear law at twice K_n (so its times are those)."""
 
     name = "test-stiff-linear"
     energy_exponent = 2.0
-
-    @staticmethod
-    def elastic(k_n, overlap, touching):
-        delta = jnp.where(touching, overlap, 0.0)
-        return (2.0 * k_n) * delta, 0.5 * (2.0 * k_n) * delta * delta
-
-    @staticmethod
-    def contact_time(k_n, gamma_n, mass=1.0, speed=None):
-        from sphere_md.contact_laws import LinearLaw
-
-        return LinearLaw.contact_time(2.0 * k_n, gamma_n, mass, speed)
-
-    @staticmethod
-    def restitution(k_n, gamma_n, mass=1.0, speed=None):
-        from sphere_md.contact_laws import LinearLaw
-
-        return LinearLaw.restitution(2.0 * k_n, gamma_n, mass, speed)
+    elastic = staticmethod(lambda k_n, overlap, touching: LinearLaw.elastic(2.0 * k_n, overlap, touching))
+    contact_time = staticmethod(lambda k_n, gamma_n, mass=1.0, speed=None:
+                                LinearLaw.contact_time(2.0 * k_n, gamma_n, mass, speed))
+    restitution = staticmethod(lambda k_n, gamma_n, mass=1.0, speed=None:
+                               LinearLaw.restitution(2.0 * k_n, gamma_n, mass, speed))
 
 
 @pytest.fixture
@@ -187,7 +176,7 @@ def test_a_model_built_from_parts_is_the_params_model_and_disagreements_are_refu
     with one line naming both (Params is what the files record)."""
     from sphere_md.ablations import ABLATION_RULES
     from sphere_md.boundaries import NoWalls, Parallels
-    from sphere_md.contact_laws import HertzLaw, LinearLaw
+    from sphere_md.contact_laws import HertzLaw
     from sphere_md.forces import force_model, force_model_of
     from sphere_md.surfaces.sphere import Sphere
 
