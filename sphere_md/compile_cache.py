@@ -29,6 +29,8 @@ single command; if one is, SPHERE_MD_CACHE_DIR=off turns the cache off.
 
 from __future__ import annotations
 
+import contextlib
+import dataclasses
 import os
 
 OFF = ("off", "none", "0", "")
@@ -97,3 +99,64 @@ def disable() -> None:
     import jax
 
     jax.config.update("jax_compilation_cache_dir", None)
+
+
+#: the file attributes of :meth:`CompileTally.as_attrs` (measured by each run, never carried over on a resume)
+TIMING_ATTRS = ("compile_time_s", "programs_compiled", "programs_loaded", "stepping_time_s")
+
+#: JAX's compile-time events (jax.monitoring): tracing, lowering, and XLA's compilation (or a cache load)
+_COMPILE_EVENTS = ("/jax/core/compile/jaxpr_trace_duration", "/jax/core/compile/jaxpr_to_mlir_module_duration",
+                   "/jax/core/compile/backend_compile_duration")
+
+
+@dataclasses.dataclass
+class CompileTally:
+    """What a block of code spent on compilation, from JAX's own events (:func:`compile_time`).
+
+    seconds   tracing + lowering to MLIR + XLA compilation (a cache load counts its load time) [s]
+    programs  programs XLA compiled (backend compilations that were not persistent-cache hits)
+    loaded    programs loaded from the persistent cache
+    """
+
+    seconds: float = 0.0
+    programs: int = 0
+    loaded: int = 0
+
+    def as_attrs(self, wall: float | None = None) -> dict:
+        """File attributes: compile_time_s, programs_compiled, programs_loaded, and with ``wall`` (the block's
+        wall time) stepping_time_s = wall - compile time (the rest: running the programs, I/O)."""
+        attrs = {"compile_time_s": round(self.seconds, 2), "programs_compiled": self.programs,
+                 "programs_loaded": self.loaded}
+        if wall is not None:
+            attrs["stepping_time_s"] = round(max(wall - self.seconds, 0.0), 2)
+        return attrs
+
+
+@contextlib.contextmanager
+def compile_time():
+    """``with compile_time() as tally:`` counts the compilation the block does in this process (listeners on
+    jax.monitoring's compile events, removed on exit; a child process counts its own)."""
+    import jax.monitoring as monitoring
+
+    tally = CompileTally()
+    compiles = [0]
+
+    def on_duration(name, seconds, **_):
+        if name in _COMPILE_EVENTS:
+            tally.seconds += seconds
+            if name == _COMPILE_EVENTS[2]:
+                compiles[0] += 1
+                tally.programs = compiles[0] - tally.loaded
+
+    def on_event(name, **_):
+        if name == "/jax/compilation_cache/cache_hits":
+            tally.loaded += 1
+            tally.programs = compiles[0] - tally.loaded
+
+    monitoring.register_event_duration_secs_listener(on_duration)
+    monitoring.register_event_listener(on_event)
+    try:
+        yield tally
+    finally:
+        monitoring.unregister_event_duration_listener(on_duration)
+        monitoring.unregister_event_listener(on_event)

@@ -9,6 +9,7 @@ import subprocess
 import sys
 
 from sphere_md import compile_cache
+from sphere_md.compile_cache import compile_time
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 RUN = ["run", "--n", "10", "--radius", "4", "--steps", "200", "--no-progress"]
@@ -40,6 +41,46 @@ def test_the_second_run_loads_the_run_loop_from_the_cache(tmp_path):
     # --no-cache: compiled again, the folder not read
     third = _run(tmp_path, "c.nc", cache, "--no-cache")
     assert COMPILED in third and "Persistent compilation cache hit" not in third
+    # each file says what its run (the simulate call, placement before it apart) compiled, from jax.monitoring's
+    # events: nothing when warm, the run loop among its loads; JAX's log of the whole process bounds the counts
+    cold, warm, uncached = (_timing(tmp_path / name) for name in ("a.nc", "b.nc", "c.nc"))
+    assert warm["programs_compiled"] == 0 and 0 < warm["programs_loaded"] <= compiles
+    assert uncached["programs_loaded"] == 0
+    assert 0 < uncached["programs_compiled"] <= third.count("Finished XLA compilation of ")
+    assert 0 < cold["programs_compiled"] + cold["programs_loaded"] <= first.count("Finished XLA compilation of ")
+    for t in (cold, warm, uncached):
+        assert 0 <= t["compile_time_s"] and abs(t["compile_time_s"] + t["stepping_time_s"] - t["wall_time_s"]) < 0.05
+    assert warm["compile_time_s"] < cold["compile_time_s"]
+
+
+def _timing(path) -> dict:
+    import xarray as xr
+
+    with xr.open_dataset(path) as ds:
+        return {k: float(ds.attrs[k]) for k in (*compile_cache.TIMING_ATTRS, "wall_time_s")}
+
+
+def test_compile_time_counts_what_a_block_compiles_and_nothing_after_it():
+    """compile_cache.compile_time: a new program inside the block is one compilation with its time, a second call
+    of it none; the listeners leave with the block."""
+    import jax
+    import jax.numpy as jnp
+
+    def fresh(x):
+        return jnp.cos(x) * 7.25 + jnp.sinh(x)
+
+    one, two = jnp.full((3,), 1.0), jnp.full((3,), 2.0)       # made before: creating them compiles too
+    f = jax.jit(fresh)
+    with compile_time() as tally:
+        f(one)
+        f(two)
+    assert tally.programs == 1 and tally.loaded == 0 and tally.seconds > 0
+    seconds = tally.seconds
+    jax.jit(lambda x: jnp.tanh(x) - 3.5)(one)      # after the block: not counted
+    assert tally.programs == 1 and tally.seconds == seconds
+    with compile_time() as again:
+        f(two)
+    assert again.programs == 0 and again.seconds == 0.0
 
 
 def test_the_folder_is_chosen_from_the_environment(tmp_path):

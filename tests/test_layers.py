@@ -43,7 +43,8 @@ LAYERS = [
      "studies.mechanism_verdict", "studies.collision", "studies.mechanism", "studies.checks",
      "studies.ablation_checks", "studies.runner", "studies.evaluate", "studies.report", "studies.reproduce"},
     # 10 the command line and the package's front door
-    {"cli", "cli.options", "cli.info", "cli.run", "cli.sweep", "cli.sensitivity", "cli.export", "cli.reproduce",
+    {"cli", "cli.options", "cli.interrupts", "cli.info", "cli.run", "cli.sweep", "cli.sensitivity", "cli.export",
+     "cli.reproduce",
      "__main__", ""},
 ]
 LAYER_OF = {name: k for k, layer in enumerate(LAYERS) for name in layer}

@@ -20,6 +20,7 @@ import numpy as np
 import pytest
 import xarray as xr
 
+from sphere_md import compile_cache
 from sphere_md.cli import main
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -35,7 +36,8 @@ SPIN_RUN = [*RUN, *SPIN, "--n", "50", "--latitude", "20"]   # dense enough that 
 SPIN_SWEEP = [*SWEEP, *SPIN]
 # the whole sphere (issue 20): disks falling to the south pole, no walls
 FULL_RUN = [*RUN, "--surface", "sphere-full", "--n", "30"]
-IGNORED_ATTRS = ("wall_time_s",)
+# what each process measures of itself (the run's wall time and its compile and stepping times)
+IGNORED_ATTRS = ("wall_time_s", *compile_cache.TIMING_ATTRS)
 
 
 def _status(path):

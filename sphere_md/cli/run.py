@@ -12,13 +12,13 @@ from __future__ import annotations
 
 import math
 import os
-import signal
 import sys
 import time
 
 from sphere_md import checkpoint as ckpt
 from sphere_md import series as series_table
 from sphere_md._version import __version__
+from sphere_md.cli.interrupts import Interrupt, Stop, progress_bar  # noqa: F401  (re-exported)
 from sphere_md.cli.options import (
     MODEL_DEFAULTS,
     _int,
@@ -32,6 +32,7 @@ from sphere_md.cli.options import (
     run_attrs,
     surface_of_args,
 )
+from sphere_md.compile_cache import TIMING_ATTRS, compile_time
 from sphere_md.initial import FORCED_AREA_FRACTION, MAX_AREA_FRACTION, random_state
 from sphere_md.integrators import available
 from sphere_md.io import (
@@ -144,45 +145,6 @@ def geometry_from_init(args):
     return state, radius, latitude
 
 
-# ----------------------------------------------------------------------------- shared with sphere-md sweep
-class Interrupt:
-    """SIGINT/SIGTERM set a flag; the run stops at the next chunk boundary, after a checkpoint.
-
-    A second signal raises KeyboardInterrupt at once (the file then keeps its last "running" checkpoint).
-    """
-
-    def __init__(self):
-        self.signum = None
-
-    def __enter__(self):
-        self._old = {s: signal.signal(s, self._handle) for s in (signal.SIGINT, signal.SIGTERM)}
-        return self
-
-    def _handle(self, signum, frame):
-        if self.signum is not None:
-            raise KeyboardInterrupt
-        self.signum = signum
-
-    def __exit__(self, *exc):
-        for s, handler in self._old.items():
-            signal.signal(s, handler)
-
-
-class Stop(Exception):
-    """Raised from a chunk callback after a signal: carries the partial result."""
-
-
-def progress_bar(args, total: int, initial: int = 0, desc: str = "sphere-md run"):
-    """A tqdm bar (elapsed, steps/s, ETA) on an interactive stderr or with --progress; None otherwise."""
-    show = sys.stderr.isatty() if args.progress is None else args.progress
-    if not show:
-        return None
-    from tqdm import tqdm
-
-    return tqdm(total=total, initial=initial, unit="step", unit_scale=True, desc=desc, file=sys.stderr,
-                dynamic_ncols=True, smoothing=0.1)
-
-
 def _same(a, b) -> bool:
     if isinstance(a, str) or isinstance(b, str):
         return str(a) == str(b)
@@ -234,7 +196,8 @@ RUN_RESUME_OPTIONS = ("radius", "n", "latitude", "band_width", "k_n", "gamma_n",
                       "gravity", "drive_amplitude", "drive_frequency", "flat", "surface", "integrator", "clamp_normal",
                       "contact_law", "ablation", "zero_momentum", "steps", "dt", "record_every", "seed", "speed",
                       "x64", "trajectory", "checkpoint_every", "pairs", "bidisperse")
-_NOT_CARRIED = ("status", "wall_time_s", "sphere_md_version", "jax_version", "jaxlib_version", "jax_md_version")
+_NOT_CARRIED = ("status", "wall_time_s", "sphere_md_version", "jax_version", "jaxlib_version", "jax_md_version",
+                *TIMING_ATTRS)
 
 
 def _new_run(args):
@@ -377,7 +340,8 @@ def run_command(args) -> int:
 
         started = time.perf_counter()
         try:
-            result = simulate(params, state, callback=on_chunk, carry=carry, previous=previous, **run)
+            with compile_time() as compiled:
+                result = simulate(params, state, callback=on_chunk, carry=carry, previous=previous, **run)
         except Stop as stop:
             partial = stop.args[0]
             partial.status = "interrupted"
@@ -392,13 +356,14 @@ def run_command(args) -> int:
     if bar is not None:
         bar.update(steps - bar.n)
         bar.close()
-    write_netcdf(to_xarray(result, {**attrs, "wall_time_s": elapsed}), out)
+    write_netcdf(to_xarray(result, {**attrs, "wall_time_s": elapsed, **compiled.as_attrs(elapsed)}), out)
     if result.fault:
         print(f"sphere-md: run {result.status}; records up to step {result.fault['step']} are kept in {out}",
               file=sys.stderr)
         return 3
     series = result.series
-    print(f"wrote {out}: {attrs['n']} disks, R = {float(params.radius):g}, {steps} steps in {elapsed:.1f} s; "
+    print(f"wrote {out}: {attrs['n']} disks, R = {float(params.radius):g}, {steps} steps in {elapsed:.1f} s "
+          f"({compiled.seconds:.1f} s compiling {compiled.programs} programs, {compiled.loaded} from the cache); "
           f"KE {series['kinetic_energy'][0]:.4g} -> {series['kinetic_energy'][-1]:.4g}, "
           f"dissipated {series['dissipated_energy'][-1]:.4g}")
     return 0

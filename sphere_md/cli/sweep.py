@@ -38,6 +38,7 @@ from sphere_md.cli.run import (
     enable_x64_for,
     progress_bar,
 )
+from sphere_md.compile_cache import compile_time
 from sphere_md.integrators import available
 from sphere_md.io import compressed_encoding, open_sphere_md, write_netcdf
 from sphere_md.validation import InputError, check_int, check_range, validate_run_options
@@ -196,17 +197,18 @@ def sweep_command(args) -> int:
 
         started = time.perf_counter()
         try:
-            if resume_ds is not None:
-                ds = sweeps.resume_sweep(resume_ds, callback=on_chunk, where=f"--resume file {args.resume!r}")
-            else:
-                import jax.numpy as jnp
+            with compile_time() as compiled:
+                if resume_ds is not None:
+                    ds = sweeps.resume_sweep(resume_ds, callback=on_chunk, where=f"--resume file {args.resume!r}")
+                else:
+                    import jax.numpy as jnp
 
-                ds = sweeps.sweep(params, radii, ns, replicas, seed=args.seed, steps=args.steps, dt=args.dt,
-                                     record_every=args.record_every, integrator=args.integrator, speed=args.speed,
-                                     zero_momentum=args.zero_momentum, band_width=args.band_width,
-                                     trajectory=args.trajectory, chunk_steps=every, force=args.force,
-                                     dtype=jnp.float64 if args.x64 else jnp.float32, callback=on_chunk,
-                                     pairs=args.pairs, bidisperse=bidisperse)
+                    ds = sweeps.sweep(params, radii, ns, replicas, seed=args.seed, steps=args.steps, dt=args.dt,
+                                         record_every=args.record_every, integrator=args.integrator, speed=args.speed,
+                                         zero_momentum=args.zero_momentum, band_width=args.band_width,
+                                         trajectory=args.trajectory, chunk_steps=every, force=args.force,
+                                         dtype=jnp.float64 if args.x64 else jnp.float32, callback=on_chunk,
+                                         pairs=args.pairs, bidisperse=bidisperse)
         except Stop as stop:
             partial = stop.args[0]
             partial.attrs["status"] = "interrupted"
@@ -223,6 +225,7 @@ def sweep_command(args) -> int:
         bar.update(steps - bar.n)
         bar.close()
     ds.attrs["wall_time_s"] = elapsed
+    ds.attrs.update(compiled.as_attrs(elapsed))
     write(ds)
     members = int(ds.attrs["members"])
     if str(ds.attrs["status"]).startswith("failed"):
@@ -234,5 +237,6 @@ def sweep_command(args) -> int:
         rate = members * (steps - done) / elapsed if elapsed > 0 else float("nan")
         print(f"wrote {out}: {members} members ({shape} radius x n x replica), disks padded to {ds.attrs['n_max']}, "
               f"{steps} steps in {elapsed:.1f} s, compilation included ({rate:.3g} member-steps/s on "
-              f"{ds.attrs['n_devices']} device(s))")
+              f"{ds.attrs['n_devices']} device(s); {compiled.seconds:.1f} s compiling {compiled.programs} programs, "
+              f"{compiled.loaded} from the cache)")
     return 0

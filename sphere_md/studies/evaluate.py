@@ -268,6 +268,8 @@ def evaluate(tables: dict, checks: dict) -> dict:
         "grid": grid,
         "studies": {name: dict(summary=_summary(m), column=str(tables[name].attrs.get("column", "none")),
                                wall_time_s=float(tables[name].attrs.get("wall_time_s", math.nan)),
+                               **({"compile_time_s": float(tables[name].attrs["compile_time_s"])}
+                                  if "compile_time_s" in tables[name].attrs else {}),
                                dt=float(tables[name].attrs.get("dt", math.nan)),
                                x64=int(tables[name].attrs.get("x64", 0)))
                     for name, m in metrics.items()},

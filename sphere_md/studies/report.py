@@ -20,6 +20,11 @@ def _g(x, digits=3) -> str:
     return "–" if x is None else f"{x:.{digits}g}"
 
 
+def _compiling(study: dict) -> str:
+    """" (C compiling)" where the study's files measured their compilation (sphere_md.compile_cache), else ""."""
+    return f" ({_g(study['compile_time_s'], 3)} compiling)" if "compile_time_s" in study else ""
+
+
 def _ci(d: dict, key="mean", low="ci_low", high="ci_high") -> str:
     if not d or d.get(key) is None:
         return "–"
@@ -379,7 +384,7 @@ def render(m: dict) -> str:
           + ("; ".join(f"R/N {e['value']:g} #{e['replica']}: {_g(e['late_float64'])} ({_g(e.get('low'))}, "
                        f"{_g(e.get('high'))})" for e in f["reruns"]) or "not rerun")
           + f" | {'–' if f['agrees'] is None else ('yes' if f['agrees'] else '**no**')} | "
-          f"{_g(m['studies'][s]['wall_time_s'], 4)} |" for s, f in m["floors"].items()],
+          f"{_g(m['studies'][s]['wall_time_s'], 4)}{_compiling(m['studies'][s])} |" for s, f in m["floors"].items()],
     ]
     return "\n".join(lines) + "\n"
 

@@ -18,6 +18,7 @@ import xarray as xr
 
 from sphere_md import plots
 from sphere_md._version import __version__
+from sphere_md.compile_cache import compile_time
 from sphere_md.io import write_netcdf
 from sphere_md.studies import ablation_checks, checks, plan, runner, specs
 from sphere_md.studies.collision import collision_table
@@ -157,6 +158,27 @@ def reproduce(out_dir, grid_name: str = "quick", progress: bool = True) -> str:
     grid = plan.GRIDS[grid_name]
     os.makedirs(out_dir, exist_ok=True)
     started = time.perf_counter()
+    with compile_time() as compiled:
+        text = _reproduce(out_dir, grid, progress)
+    parts = runner.study_timing(list(_tables_of(out_dir)))
+    _log(progress, f"done in {time.perf_counter() - started:.0f} s: {os.path.join(out_dir, 'REPORT.md')}; this "
+                   f"process compiled {compiled.programs} programs in {compiled.seconds:.0f} s (loaded "
+                   f"{compiled.loaded} from the cache)" + (
+                       f"; the studies' parts (child processes included): {parts['compile_time_s']:.0f} s compiling "
+                       f"{parts['programs_compiled']} programs, {parts['stepping_time_s']:.0f} s stepping"
+                       if parts else ""))
+    return text
+
+
+def _tables_of(out_dir):
+    """The study tables of a reproduction folder (their attributes carry each study's timing)."""
+    for name in sorted(os.listdir(out_dir)):
+        if name.startswith("table_") and name.endswith(".nc"):
+            with xr.open_dataset(os.path.join(out_dir, name)) as table:
+                yield xr.Dataset(attrs=dict(table.attrs))
+
+
+def _reproduce(out_dir, grid, progress) -> str:
     tables = {}
     all_studies = specs.studies(grid)
     for k, study in enumerate(all_studies):
@@ -169,6 +191,4 @@ def reproduce(out_dir, grid_name: str = "quick", progress: bool = True) -> str:
     figures(out_dir, tables, grid, progress)
     if grid.variant_replicas:
         mechanism_figure(out_dir, tables, grid)
-    text = report_from_dir(out_dir)
-    _log(progress, f"done in {time.perf_counter() - started:.0f} s: {os.path.join(out_dir, 'REPORT.md')}")
-    return text
+    return report_from_dir(out_dir)

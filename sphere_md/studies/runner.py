@@ -21,6 +21,7 @@ import time
 import xarray as xr
 
 from sphere_md._version import __version__
+from sphere_md.compile_cache import TIMING_ATTRS, compile_time
 from sphere_md.io import open_sphere_md, write_netcdf
 from sphere_md.params import Params
 from sphere_md.studies import claims, specs
@@ -74,13 +75,18 @@ def run_part(part: specs.Part, path: str, sig: str, resume: xr.Dataset | None = 
         write_netcdf(partial, path)
 
     kw = dict(callback=keep, attrs=attrs)
-    if resume is not None and resume.attrs.get("status") == "running":
-        ds = sweep(None, None, None, resume=resume, **kw)
-    else:
-        ds = sweep(_params(part), list(part.radii), list(part.ns), replicas=part.replicas, seed=part.seed,
-                   steps=part.steps, dt=part.dt, record_every=part.record_every, speed=part.speed,
-                   zero_momentum=part.zero_momentum, band_width=part.band_width, trajectory=part.trajectory,
-                   integrator=part.integrator, dtype=np.float64 if part.x64 else np.float32, chunk_steps=50000, **kw)
+    started = time.perf_counter()
+    with compile_time() as compiled:
+        if resume is not None and resume.attrs.get("status") == "running":
+            ds = sweep(None, None, None, resume=resume, **kw)
+        else:
+            ds = sweep(_params(part), list(part.radii), list(part.ns), replicas=part.replicas, seed=part.seed,
+                       steps=part.steps, dt=part.dt, record_every=part.record_every, speed=part.speed,
+                       zero_momentum=part.zero_momentum, band_width=part.band_width, trajectory=part.trajectory,
+                       integrator=part.integrator, dtype=np.float64 if part.x64 else np.float32, chunk_steps=50000,
+                       **kw)
+    # this process's compilation and the rest (stepping, I/O): a resumed part counts its last process only
+    ds.attrs.update(compiled.as_attrs(time.perf_counter() - started))
     write_netcdf(ds, path)
     return ds
 
@@ -95,6 +101,16 @@ def _run_part_subprocess(part: specs.Part, path: str, sig: str) -> xr.Dataset:
     if done.returncode != 0:
         raise RuntimeError(f"the part {path} failed: {done.stderr.strip().splitlines()[-1:]}")
     return open_sphere_md(path)
+
+
+def study_timing(parts) -> dict:
+    """The compile and stepping time of a study's parts, summed over those whose files measured them (each part
+    in the process that ran it: :meth:`sphere_md.compile_cache.CompileTally.as_attrs`); {} when none did."""
+    measured = [p.attrs for p in parts if all(k in p.attrs for k in TIMING_ATTRS)]
+    if not measured:
+        return {}
+    total = {k: sum(float(a[k]) for a in measured) for k in TIMING_ATTRS}
+    return {k: (int(v) if k.startswith("programs") else round(v, 1)) for k, v in total.items()}
 
 
 def _finished(ds: xr.Dataset) -> bool:
@@ -133,9 +149,14 @@ def run_study(grid, study: specs.Study, out_dir: str, log=None, isolate: bool = 
         else:
             parts.append(run_part(part, path, part_sig, resume=existing))
     wall = time.perf_counter() - started
+    timing = study_timing(parts)
+    if log and timing:
+        log(f"{study.name}: {wall:.0f} s, of which {timing['compile_time_s']:.0f} s compiling "
+            f"{timing['programs_compiled']} programs ({timing['programs_loaded']} loaded from the cache), "
+            f"{timing['stepping_time_s']:.0f} s stepping")
     table = claims.member_table(parts, value_dim=study.value_dim, study=study.name, split=study.split,
                                 attrs={"reproduce_signature": sig, "status": "complete", "column": study.column,
-                                       "reading": study.reading, "wall_time_s": round(wall, 1)})
+                                       "reading": study.reading, "wall_time_s": round(wall, 1), **timing})
     claims.write_table(table, table_path)
     return table
 
