@@ -35,7 +35,7 @@ LAYERS = [
     # 7 the run driver
     {"run_config", "driver", "run_loop", "simulation", "checkpoint"},
     # 8 ensembles, sensitivity, trajectories, analysis
-    {"member_states", "ensembles", "sweeps", "objectives", "sensitivity", "fd_reference", "gradient_error",
+    {"member_states", "ensembles", "sweeps", "objectives", "sensitivity", "fd_reference", "gradient_error", "shadowing",
      "calibration", "trajectory", "analysis", "analysis.geometry", "analysis.dynamics", "analysis.structure",
      "analysis.files"},
     # 9 the studies behind sphere-md reproduce
