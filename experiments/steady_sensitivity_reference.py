@@ -46,7 +46,7 @@ sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent.parent))
 
 from batch_files import cached_batch, write_text  # noqa: E402  (experiments/, the script's own folder)
 
-from sphere_md.fd_reference import central_difference, choose_step, time_averages  # noqa: E402
+from sphere_md.fd_reference import central_difference, choose_step, step_difference, time_averages  # noqa: E402
 from sphere_md.io import attr_value, library_versions, params_attrs, write_netcdf  # noqa: E402
 from sphere_md.params import Params  # noqa: E402
 from sphere_md.sensitivity import ensemble_states, kinetic_energy_series  # noqa: E402
@@ -131,12 +131,17 @@ def main(argv=None) -> int:
         for k, horizon in enumerate(horizons):
             h = choose_step({s: v[:, k] for s, v in plus.items()}, {s: v[:, k] for s, v in minus.items()})
             est = central_difference(plus[h][:, k], minus[h][:, k], h)
-            rows.append(dict(system=args.system, param=name, horizon=horizon, h=h, rel_h=h / p0, **est))
+            moved = step_difference({s: v[:, k] for s, v in plus.items()}, {s: v[:, k] for s, v in minus.items()}, h)
+            rows.append(dict(system=args.system, param=name, horizon=horizon, h=h, rel_h=h / p0, step_moved=moved,
+                             p0=p0, **est))
     text = table(rows, args, wall)
     print(text)
     ds = xr.Dataset({key: ("row", np.asarray([row[key] for row in rows], float))
                      for key in ("horizon", "h", "rel_h", "value", "stderr", "ci_low", "ci_high", "relative_se")},
                     coords={"row": np.arange(len(rows))})
+    for key, field in (("step_change", "mean"), ("step_change_low", "ci_low"), ("step_change_high", "ci_high")):
+        ds[key] = ("row", np.asarray([np.nan if row["step_moved"] is None else row["step_moved"][field]
+                                      for row in rows], float))
     ds["param"] = ("row", np.asarray([row["param"] for row in rows]))
     ds["verdict"] = ("row", np.asarray([row["verdict"] for row in rows]))
     ds.attrs = {k: attr_value(v) for k, v in {"format": "sphere_md", "kind": "steady_sensitivity_reference",
@@ -160,14 +165,19 @@ def table(rows, args, wall) -> str:
              f"--average-from {args.average_from:g}` (N = {args.n}, R = {args.radius:g}, dt = {args.dt:g}, "
              f"{'float32' if args.float32 else 'float64'}); simulation wall time {wall:.0f} s.", "",
              "J_T = mean KE over t in [t_a, T]; dJ_T/dp by central differences with common random numbers; h by "
-             "sphere_md.fd_reference.choose_step; 95 % Student-t interval.", "",
-             "| param | T | h / p | dJ/dp | SE | SE / abs | 95 % CI | replicas | verdict |",
-             "|---|---:|---:|---:|---:|---:|---|---:|---|"]
+             "sphere_md.fd_reference.choose_step; 95 % Student-t interval.  The last column: the paired change "
+             "of the estimate from the next smaller step to the one chosen (sphere_md.fd_reference.step_difference), "
+             "95 % interval: a bound on the step's O(h^2) bias that the scan accepted.", "",
+             "| param | T | h / p | dJ/dp | SE | SE / abs | 95 % CI | replicas | verdict | change from the smaller h |",
+             "|---|---:|---:|---:|---:|---:|---|---:|---|---|"]
     for r in rows:
         verdict = r["verdict"] + (f" (needs ~{r['replicas_needed']})" if r["verdict"] == "unresolved" else "")
+        moved = r.get("step_moved")
+        change = "–" if moved is None else (f"{moved['mean']:.3g} [{moved['ci_low']:.3g}, {moved['ci_high']:.3g}] "
+                                           f"(from h / p = {moved['h_prev'] / r['p0']:g})")
         lines.append(f"| {r['param']} | {r['horizon']:g} | {r['rel_h']:g} | {r['value']:.4g} | {r['stderr']:.2g} | "
                      f"{r['relative_se']:.1%} | [{r['ci_low']:.3g}, {r['ci_high']:.3g}] | {r['replicas']} | "
-                     f"{verdict} |")
+                     f"{verdict} | {change} |")
     return "\n".join(lines) + "\n"
 
 

@@ -8,7 +8,8 @@ kinetic energy over the recorded t in [t_a, T] [m g d], the per-replica central 
 and the reference is their mean, with the standard error std(D) / sqrt(K) and a Student-t interval
 (scipy.stats.t).  Past the chaos horizon the two runs of a replica decorrelate, so the variance of D_r grows like
 1 / h^2 while the truncation bias grows like h^2: :func:`choose_step` takes the largest h up to which the estimates
-agree with the smallest h's (paired over the same replicas, within ``agree_z`` standard errors of the difference).
+agree with those of every smaller h (paired over the same replicas, within ``agree_z`` standard errors of the
+difference), and :func:`step_difference` gives the change from the next smaller step to the one chosen.
 
 Pure numpy and scipy, fed synthetic data by tests/test_fd_reference.py; experiments/steady_sensitivity_reference.py
 runs the simulations and writes the table.
@@ -63,18 +64,37 @@ def central_difference(plus: np.ndarray, minus: np.ndarray, h: float, level: flo
                 relative_se=relative, replicas=k, verdict=verdict, replicas_needed=needed)
 
 
-def choose_step(plus_by_h: dict, minus_by_h: dict, agree_z: float = 2.0) -> float:
-    """The largest step h whose per-replica central differences agree with the smallest h's: the mean of the
-    paired differences D_r(h) - D_r(h_min) within ``agree_z`` of its standard error (no visible O(h^2) bias)."""
+def step_difference(plus_by_h: dict, minus_by_h: dict, h: float, level: float = 0.95) -> dict | None:
+    """How much the estimate at step ``h`` moves from the next smaller step's, paired over the same replicas:
+    the mean of D_r(h) - D_r(h_prev) with its ``level`` Student-t interval (dict: h_prev, mean, ci_low, ci_high),
+    a bound on the O(h^2) bias that :func:`choose_step` accepted; None when ``h`` is the smallest step."""
     steps = sorted(plus_by_h)
-    smallest = steps[0]
-    d_small = (plus_by_h[smallest] - minus_by_h[smallest]) / (2.0 * smallest)
-    chosen = smallest
+    k = steps.index(h)
+    if k == 0:
+        return None
+    previous = steps[k - 1]
+    diff = ((plus_by_h[h] - minus_by_h[h]) / (2.0 * h)
+            - (plus_by_h[previous] - minus_by_h[previous]) / (2.0 * previous))
+    mean, stderr = float(diff.mean()), float(diff.std(ddof=1) / math.sqrt(diff.size))
+    half = float(stats.t.ppf(0.5 + level / 2, diff.size - 1)) * stderr
+    return dict(h_prev=previous, mean=mean, ci_low=mean - half, ci_high=mean + half)
+
+
+def choose_step(plus_by_h: dict, minus_by_h: dict, agree_z: float = 2.0) -> float:
+    """The largest step h whose per-replica central differences agree with those of every smaller h: for each
+    smaller step s, the mean of the paired differences D_r(h) - D_r(s) within ``agree_z`` of its standard error
+    (no visible O(h^2) bias).  Against every smaller step, not only the smallest: the smallest step's estimate
+    is the noisiest (its variance ~ 1 / h^2 past the chaos horizon), so a bias that shows against the next step
+    can hide against it."""
+    steps = sorted(plus_by_h)
+    estimates = {h: (plus_by_h[h] - minus_by_h[h]) / (2.0 * h) for h in steps}
+    chosen = steps[0]
     for h in steps[1:]:
-        diff = (plus_by_h[h] - minus_by_h[h]) / (2.0 * h) - d_small
-        se = diff.std(ddof=1) / math.sqrt(diff.size)
-        scale = 1e-12 * max(1.0, abs(float(d_small.mean())))
-        if abs(diff.mean()) > max(agree_z * se, scale):
-            break                       # a visible bias: every larger step has more of it
+        for smaller in steps[:steps.index(h)]:
+            diff = estimates[h] - estimates[smaller]
+            se = diff.std(ddof=1) / math.sqrt(diff.size)
+            scale = 1e-12 * max(1.0, abs(float(estimates[smaller].mean())))
+            if abs(diff.mean()) > max(agree_z * se, scale):
+                return chosen            # a visible bias: every larger step has more of it
         chosen = h
     return chosen

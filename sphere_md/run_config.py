@@ -127,6 +127,7 @@ class RunConfig:
 
 
 ADJOINT_MODES = ("reverse", "forward")
+SENSITIVITY_METHODS = ("window", "shadowing")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -141,14 +142,29 @@ class Adjoint:
                    multiple of record_every * dt, checked against the run's RunConfig)
     pair_backward  reverse mode's derivative of the all-pairs loop: "blocked" (the chunked custom VJP of
                    sphere_md.pair_gradient) or "autodiff"; the values are the same
+    method         "window": the derivative of the rollout (exact, or truncated with ``window``), as above;
+                   "shadowing": non-intrusive least-squares shadowing over [average_from, T]
+                   (:mod:`sphere_md.shadowing`), forward tangents only (mode, remat and pair_backward unused)
+    unstable       shadowing: the number m of homogeneous tangents, at least the positive Lyapunov exponents
+    segment_steps  shadowing: steps per segment between two QR factorisations
     """
 
     mode: str = "reverse"
     remat: bool = True
     window: float | None = None
     pair_backward: str = "blocked"
+    method: str = "window"
+    unstable: int = 64
+    segment_steps: int = 100
 
     def __post_init__(self):
+        if self.method not in SENSITIVITY_METHODS:
+            raise InputError(f"method must be one of {', '.join(SENSITIVITY_METHODS)}, got {self.method!r}")
+        if self.method == "shadowing" and self.window is not None:
+            raise InputError(f"window {self.window:g} is the window method's truncation; the shadowing method has "
+                             "none (drop the window)")
+        object.__setattr__(self, "unstable", check_int("unstable", self.unstable, 1))
+        object.__setattr__(self, "segment_steps", check_int("segment_steps", self.segment_steps, 1))
         if self.mode not in ADJOINT_MODES:
             raise InputError(f"mode must be one of {', '.join(ADJOINT_MODES)}, got {self.mode!r}")
         if self.pair_backward not in PAIR_BACKWARDS:

@@ -103,7 +103,9 @@ from sphere_md.objectives import (
 )
 from sphere_md.params import Params
 from sphere_md.run_config import DEFAULT_SKIN, Adjoint, RunConfig, adjoint_of, run_config_of
+from sphere_md.shadowing import steady_state_shadowing
 from sphere_md.state import State
+from sphere_md.validation import InputError
 
 # --- results ------------------------------------------------------------------------------------------------
 
@@ -170,7 +172,8 @@ def sensitivity(params: Params, state_or_states=None, wrt=DEFAULT_WRT, *, steps:
                 mode: str = "reverse", window: float | None = None, n: int | None = None, replicas: int = 1,
                 seed: int = 0, speed: float = 1.0, zero_momentum: bool = False, t0: float = 0.0,
                 guards: bool = True, remat: bool = True, dtype=None, pairs: str = "auto",
-                skin: float = DEFAULT_SKIN, pair_backward: str = "blocked",
+                skin: float = DEFAULT_SKIN, pair_backward: str = "blocked", method: str = "window",
+                unstable: int = 64, segment_steps: int = 100,
                 config: RunConfig | None = None, adjoint: Adjoint | None = None) -> SensitivityResult:
     """Time-averaged kinetic energy J and its derivatives dJ/dp for p in ``wrt`` (see the module docstring).
 
@@ -193,6 +196,9 @@ def sensitivity(params: Params, state_or_states=None, wrt=DEFAULT_WRT, *, steps:
     :class:`sphere_md.RunConfig` instead of keywords (the derivative run is one program: no chunks, no
     trajectory); ``adjoint``: the derivative's options (mode, remat, window, pair_backward) as one
     :class:`sphere_md.Adjoint`.
+    ``method``: "window" (the above) or "shadowing" (:mod:`sphere_md.shadowing`: NILSS over [average_from, T]
+    with ``unstable`` tangents on segments of ``segment_steps``, all pairs; J is then the mean KE at every step
+    of that window, and ``options`` give the Lyapunov exponents found); the result says which.
     """
     if config is None and steps is None:
         raise TypeError("sensitivity needs the number of steps (steps=...) or a RunConfig (config=...)")
@@ -202,7 +208,8 @@ def sensitivity(params: Params, state_or_states=None, wrt=DEFAULT_WRT, *, steps:
         raise ValueError("sensitivity records the kinetic energy only: use a RunConfig with trajectory=False")
     steps, dt, record_every, integrator = config.steps, config.dt, config.record_every, config.stepper
     t0, guards, pairs, skin = config.t0, config.guards, config.pairs, config.skin
-    adjoint = adjoint_of(adjoint, mode=mode, remat=remat, window=window, pair_backward=pair_backward)
+    adjoint = adjoint_of(adjoint, mode=mode, remat=remat, window=window, pair_backward=pair_backward, method=method,
+                         unstable=unstable, segment_steps=segment_steps)
     mode, remat, window, pair_backward = adjoint.mode, adjoint.remat, adjoint.window, adjoint.pair_backward
     if state_or_states is None:
         if n is None:
@@ -211,6 +218,9 @@ def sensitivity(params: Params, state_or_states=None, wrt=DEFAULT_WRT, *, steps:
                                  dtype=dtype)
     else:
         states = as_ensemble(state_or_states)
+    if adjoint.method == "shadowing":
+        return _by_shadowing(params, states, check_wrt(wrt), config, average_from, adjoint,
+                             seed if state_or_states is None else "none")
     # the all-pairs source's backward rule (sphere_md.pair_sources.AllPairs; forward mode keeps JAX's own)
     x, p, static, dt_arr, t0_arr = _prepare(params, states, wrt, steps, dt, record_every, window, integrator,
                                             guards, remat, t0, pair_backward)
@@ -229,7 +239,8 @@ def sensitivity(params: Params, state_or_states=None, wrt=DEFAULT_WRT, *, steps:
     j_mean, j_err = _mean_stderr(value)
     g_mean, g_err = _mean_stderr(grad)
     options = dict(steps=steps, dt=dt, record_every=record_every, average_from=average_from,
-                   integrator=integrator.name, mode=mode, window=window, replicas=int(value.shape[0]), t0=t0,
+                   integrator=integrator.name, method="window", mode=mode, window=window, replicas=int(value.shape[0]),
+                   t0=t0,
                    seed=seed if state_or_states is None else "none", remat=int(remat), guards=int(guards),
                    pairs="all" if nbrs is None else "neighbor",
                    pair_backward=pair_backward if (mode == "reverse" and nbrs is None) else "autodiff")
@@ -243,6 +254,35 @@ def sensitivity(params: Params, state_or_states=None, wrt=DEFAULT_WRT, *, steps:
         gradient_replicas={name: np.asarray(grad[:, i], np.float64) for i, name in enumerate(wrt)},
         time=times, kinetic_energy=np.asarray(ke, np.float64), status=_status(fault), params=params,
         options=options)
+
+
+def _by_shadowing(params, states, wrt, config, average_from, adjoint, seed) -> SensitivityResult:
+    """:func:`sensitivity` with ``method="shadowing"`` (:func:`sphere_md.shadowing.steady_state_shadowing`)."""
+    if config.pairs == "neighbor":
+        raise InputError("the shadowing method runs on all pairs (the neighbor list's overflow redo has no place "
+                         "inside the tangent run): use pairs='all'")
+    value, grad, exponents, norms = steady_state_shadowing(params, states, wrt, config, average_from,
+                                                           adjoint.unstable, adjoint.segment_steps)
+    ke, status = kinetic_energy_series(params, states, steps=config.steps, dt=config.dt,
+                                       record_every=config.record_every, integrator=config.stepper.name,
+                                       t0=config.t0, guards=config.guards, pairs="all")
+    j_mean, j_err = _mean_stderr(value)
+    g_mean, g_err = _mean_stderr(grad)
+    mean_exponents = exponents.mean(axis=0)
+    options = dict(steps=config.steps, dt=config.dt, record_every=config.record_every, average_from=average_from,
+                   integrator=config.stepper.name, method="shadowing", unstable=adjoint.unstable,
+                   segment_steps=adjoint.segment_steps, replicas=int(value.shape[0]), t0=config.t0, seed=seed,
+                   guards=int(config.guards), pairs="all", window=None,
+                   largest_exponent=float(mean_exponents.max()), last_exponent=float(mean_exponents[-1]),
+                   positive_exponents=int(np.sum(mean_exponents > 0)))
+    return SensitivityResult(
+        objective=float(j_mean), objective_stderr=float(j_err),
+        gradient={name: float(g_mean[i]) for i, name in enumerate(wrt)},
+        gradient_stderr={name: float(g_err[i]) for i, name in enumerate(wrt)},
+        objective_replicas=np.asarray(value, np.float64),
+        gradient_replicas={name: np.asarray(grad[:, i], np.float64) for i, name in enumerate(wrt)},
+        time=record_times(config.steps, config.dt, config.record_every, config.t0), kinetic_energy=ke,
+        status=status, params=params, options=options)
 
 
 def objective_replicas(params: Params, states: State, *, steps: int, dt: float, record_every: int,

@@ -36,6 +36,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from sphere_md.params import LEAF_NAMES
+from sphere_md.run_loop import initial_carry, scan_records
+
 
 class ShadowingResult(NamedTuple):
     """value: the trajectory's mean objective J_bar; gradient: dJ_bar/dp per parameter (P,); coefficients (S, m, P)
@@ -203,3 +206,52 @@ def _least_squares_shadow(cs, ds, rs, bs):
     kkt[:n_a, n_a:] = kkt[n_a:, :n_a].T
     solution = np.linalg.solve(kkt, rhs)
     return solution[:n_a].reshape(segments, m, -1)
+
+
+def steady_state_shadowing(params, states, wrt, config, average_from: float, unstable: int, segment_steps: int):
+    """NILSS derivatives of each replica's mean KE over [average_from, T] (the kinetic energy at every step),
+    for :func:`sphere_md.sensitivity` with ``method="shadowing"``: per replica, the run up to ``average_from``
+    without derivatives (the spin-up: the transient is not shadowed), then :func:`nilss` over the rest with
+    ``unstable`` tangents on segments of ``segment_steps``; steps beyond the last whole segment are left out.
+    All pairs (the list's overflow redo has no place inside the tangent run).
+
+    Returns (J (K,), dJ/dp (K, P), the first ``unstable`` Lyapunov exponents per time unit (K, m), |v|^2 (K, P)).
+    """
+    dt, t0 = config.dt, config.t0
+    spin_steps = int(round((average_from - t0) / dt)) if average_from > t0 else 0
+    segments = (config.steps - spin_steps) // segment_steps
+    if segments < 2:
+        raise ValueError(f"the shadowing method needs at least two segments of {segment_steps} steps after "
+                         f"average_from = {average_from:g}; the run has {config.steps - spin_steps} steps there")
+    dtype = states.theta.dtype
+    params = params.astype(dtype)
+    zero = params.replace(**{f: 0.0 for f in LEAF_NAMES})
+    directions = [zero.replace(**{name: 1.0}) for name in wrt]
+    integrator = config.stepper.name
+
+    def advance(carry, p, n_records, record_every):
+        return scan_records(carry, p, jnp.asarray(dt, dtype), jnp.asarray(t0, dtype), integrator=integrator,
+                            n_records=n_records, record_every=record_every, guards=False)[0]
+
+    spin_up = jax.jit(advance, static_argnums=(2, 3))
+
+    def step(carry, p):
+        return advance(carry, p, 1, 1)
+
+    def kinetic_energy(carry, p):
+        state = carry.integrator
+        return 0.5 * jnp.sum(state.mass * state.active * jnp.sum(state.vel * state.vel, -1))
+
+    values, gradients, exponents, norms = [], [], [], []
+    for r in range(states.theta.shape[0]):
+        state = jax.tree_util.tree_map(lambda x, r=r: x[r], states)
+        carry = initial_carry(state, params, integrator, t0=t0)
+        if spin_steps:
+            carry = spin_up(carry, params, spin_steps, 1)
+        result = nilss(step, kinetic_energy, carry, params, segments=segments, segment_steps=segment_steps,
+                       unstable=unstable, directions=directions, seed=r)
+        values.append(result.value)
+        gradients.append(result.gradient)
+        exponents.append(result.exponents / dt)
+        norms.append(result.shadow_norm)
+    return np.asarray(values), np.stack(gradients), np.stack(exponents), np.stack(norms)

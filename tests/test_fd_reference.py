@@ -72,3 +72,39 @@ def test_time_averages_take_the_records_between_average_from_and_each_horizon():
     np.testing.assert_allclose(avg, [[3.5, 6.0], [7.0, 12.0]])
     with pytest.raises(ValueError, match="below the horizon"):
         time_averages(series, times, (5,), average_from=6.0)
+
+
+def test_the_step_change_bounds_the_bias_the_scan_accepted():
+    """step_difference: with J = slope h + curvature h^3 the central difference at h is slope + curvature h^2, so
+    the paired change from h_prev to h is curvature (h^2 - h_prev^2), and its interval holds that (noise-free
+    replicas: exactly); None at the smallest step."""
+    from sphere_md.fd_reference import step_difference
+
+    plus, minus = {}, {}
+    for h in (0.05, 0.1, 0.2):
+        plus[h], minus[h] = synthetic(slope=2.0, noise=0.0, h=h, curvature=30.0)
+    moved = step_difference(plus, minus, 0.2)
+    assert moved["h_prev"] == 0.1
+    assert moved["mean"] == pytest.approx(30.0 * (0.2**2 - 0.1**2), rel=1e-9)
+    assert moved["ci_low"] <= moved["mean"] <= moved["ci_high"]
+    assert step_difference(plus, minus, 0.05) is None
+    noisy = {h: synthetic(slope=2.0, noise=0.05, h=h, seed=7) for h in (0.1, 0.2)}
+    moved = step_difference({h: v[0] for h, v in noisy.items()}, {h: v[1] for h, v in noisy.items()}, 0.2)
+    assert moved["ci_low"] < 0.0 < moved["ci_high"]        # no curvature: the change is noise about 0
+
+
+def test_the_step_choice_checks_every_smaller_step_not_only_the_noisiest():
+    """A bias that shows against the next smaller step but hides in the smallest step's noise stops the scan:
+    D(0.2) - D(0.1) is many paired SE while D(0.2) - D(0.05) is within 2 SE of the noisier D(0.05)."""
+    rng = np.random.default_rng(3)
+    k = 256
+    base = rng.normal(3.0, 0.5, k)
+    plus, minus = {}, {}
+    for h, noise in ((0.05, 0.2), (0.1, 0.002), (0.2, 0.002)):
+        bias = 0.02 if h == 0.2 else 0.0        # in J, so 0.1 in D at h = 0.2
+        plus[h] = base + h + bias + rng.normal(0, noise, k)
+        minus[h] = base - h - bias + rng.normal(0, noise, k)
+    d = {h: (plus[h] - minus[h]) / (2 * h) for h in plus}
+    against_smallest = d[0.2] - d[0.05]
+    assert abs(against_smallest.mean()) < 2 * against_smallest.std(ddof=1) / math.sqrt(k)   # hidden there
+    assert choose_step(plus, minus) == 0.1

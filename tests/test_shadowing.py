@@ -14,6 +14,7 @@
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
 from sphere_md.shadowing import flat_state, nilss
 
@@ -93,3 +94,34 @@ def test_the_state_may_be_any_pytree_with_integer_leaves_carried_along():
     result = nilss(step, lambda s, p: _observable(s["u"], p), {"u": jnp.array([0.3, 0.7]), "k": jnp.int32(0)},
                    {"a": 0.1, "b": 0.05}, segments=5, segment_steps=4, unstable=1)
     assert np.all(np.isfinite(result.gradient)) and result.coefficients.shape == (5, 1, 2)
+
+
+def test_sensitivity_by_shadowing_says_so_and_refuses_what_it_cannot_do(tmp_path):
+    """sm.sensitivity(method="shadowing") and sphere-md sensitivity --method shadowing: the per-replica NILSS of
+    the window after average_from, the result and the file naming the method and the exponents found; a window
+    with shadowing, and the neighbor list, refused with one line each; the window method says its name too."""
+    import xarray as xr
+
+    import sphere_md as sm
+    from sphere_md.cli import main
+    from sphere_md.inputs import InputError
+
+    p = sm.Params(radius=4.0, drive_amplitude=0.15, drive_frequency=2.0)
+    run = dict(steps=400, dt=2e-3, record_every=50, average_from=0.2, n=10, replicas=2, pairs="all")
+    r = sm.sensitivity(p, None, ("gamma_n", "k_n"), method="shadowing", unstable=3, segment_steps=100, **run)
+    assert r.options["method"] == "shadowing" and r.options["unstable"] == 3 and r.status == "complete"
+    assert r.options["positive_exponents"] <= 3 and np.isfinite(r.options["largest_exponent"])
+    assert all(np.isfinite(v) for v in (*r.gradient.values(), *r.gradient_stderr.values()))
+    assert r.objective_replicas.shape == (2,) and r.kinetic_energy.shape == (2, 9)
+    with pytest.raises(InputError, match="window"):
+        sm.sensitivity(p, None, ("gamma_n",), method="shadowing", window=0.1, **run)
+    with pytest.raises(InputError, match="all pairs"):
+        sm.sensitivity(p, None, ("gamma_n",), method="shadowing", **{**run, "pairs": "neighbor"})
+    assert sm.sensitivity(p, None, ("gamma_n",), **{**run, "replicas": 1}).options["method"] == "window"
+    out = tmp_path / "s.nc"
+    assert main(["sensitivity", "--out", str(out), "--n", "8", "--radius", "4", "--steps", "300", "--dt", "2e-3",
+                 "--record-every", "50", "--average-from", "0.1", "--wrt", "gamma_n", "--method", "shadowing",
+                 "--unstable", "2", "--pairs", "all", "--drive-amplitude", "0.15", "--drive-frequency", "2"]) == 0
+    with xr.open_dataset(out) as ds:
+        assert ds.attrs["method"] == "shadowing" and int(ds.attrs["unstable"]) == 2
+        assert np.isfinite(float(ds["d_objective_d_gamma_n"]))

@@ -2,6 +2,7 @@
 
     sphere-md sensitivity --out SENS.nc --wrt gamma_n,gamma_s,k_n [--average-from T] [--replicas K]
                           [--mode reverse|forward] [--pair-backward blocked|autodiff] [--window TAU]
+                          [--method window|shadowing [--unstable M] [--segment-steps L]]
                           [model options] [run options]
 
 The objective is the mean of the recorded kinetic energy over ``time >= T`` (exactly the mean of a ``sphere-md
@@ -9,7 +10,8 @@ run`` file's ``kinetic_energy`` there, same options and seed); its derivatives c
 differentiation through the whole run (:func:`sphere_md.sensitivity.sensitivity`).  With ``--replicas K``
 (seeds S .. S+K-1, each the state ``run --seed S+r`` draws) the file holds ensemble means and ``*_stderr``.
 Beyond a few time units the exact derivative of one chaotic trajectory stops describing the ensemble's
-sensitivity; ``--window TAU`` gives the truncated-backpropagation estimator instead (docs/sensitivity.md).
+sensitivity; ``--window TAU`` gives the truncated-backpropagation estimator instead, ``--method shadowing`` the
+least-squares shadowing one (NILSS over [T, end], all pairs; docs/sensitivity.md says when to trust which).
 Exit status: 0 done, 2 bad input, 3 a replica stopped by a guard (file written, status 'failed: ...').
 """
 
@@ -74,6 +76,14 @@ def add_parser(sub):
     g.add_argument("--window", type=_float, default=None, metavar="TAU",
                    help="truncated backpropagation: cut the derivative's memory every TAU time units (a multiple "
                         "of --record-every * --dt); the estimator to use past the chaos horizon (docs/sensitivity.md)")
+    g.add_argument("--method", choices=("window", "shadowing"), default="window",
+                   help="window: differentiate the rollout (exact, or truncated with --window; default); shadowing: "
+                        "non-intrusive least-squares shadowing over t >= --average-from (sphere_md.shadowing; all "
+                        "pairs, forward tangents; the file's attributes give the Lyapunov exponents it found)")
+    g.add_argument("--unstable", type=_int, default=64, metavar="M",
+                   help="shadowing: homogeneous tangents, at least the positive Lyapunov exponents (64)")
+    g.add_argument("--segment-steps", type=_int, default=100, metavar="L",
+                   help="shadowing: steps between two QR factorisations of the tangents (100)")
     add_model_options(p, bidisperse=True)
     add_run_options(p)
     p.set_defaults(func=sensitivity_command, parser=p)
@@ -125,7 +135,8 @@ def prepare(args):
                              bidisperse=bidisperse)
     options = dict(wrt=wrt, steps=steps, dt=dt, record_every=record_every, average_from=average_from,
                    integrator=args.integrator, mode=args.mode, window=window, pairs=args.pairs,
-                   pair_backward=args.pair_backward)
+                   pair_backward=args.pair_backward, method=args.method, unstable=args.unstable,
+                   segment_steps=args.segment_steps)
     attrs = run_attrs(args)
 
     attrs["pairs"] = resolve_pairs(args.pairs, n, params.spin)   # the choice made (auto: the list from 64 disks)
@@ -161,7 +172,9 @@ def sensitivity_command(args) -> int:
         return 3
     k = result.objective_replicas.shape[0]
     print(f"wrote {args.out}: {attrs['n']} disks, R = {float(params.radius):g}, {options['steps']} steps, "
-          f"{k} replica{'s' if k > 1 else ''}, {options['mode']} mode"
+          f"{k} replica{'s' if k > 1 else ''}, "
+          + (f"shadowing (m = {options['unstable']}, {result.options['positive_exponents']} positive Lyapunov "
+             f"exponents found)" if options["method"] == "shadowing" else f"{options['mode']} mode")
           + (f", window {options['window']:g}" if options["window"] is not None else "")
           + f", average over t >= {options['average_from']:g}, {elapsed:.1f} s (compilation included)")
     print(table(result))
