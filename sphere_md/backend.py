@@ -16,6 +16,7 @@ import math
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 # Cephes' rational approximation of atan(u) = u + u z P(z) / Q(z), z = u^2, on |u| <= 0.66 (atan.c, double
 # precision: relative error ~1e-16 there; in float32 it gives ~1.5 ulp like XLA's own atan2).
@@ -121,3 +122,9 @@ def safe_divide(x, norm):
     """x / norm, with 0 where norm == 0 (broadcast over the last axis of x)."""
     positive = norm > 0
     return x * jnp.where(positive, 1.0 / jnp.where(positive, norm, 1.0), 0.0)[..., None]
+
+
+def default_float():
+    """The float dtype of arrays made without one: float64 with jax x64 enabled, else float32 (jnp.zeros(()).dtype's
+    answer, without compiling a program to get it)."""
+    return np.dtype(jax.dtypes.canonicalize_dtype(np.float64))

@@ -172,28 +172,40 @@ def overlap_bound(params: Params, state) -> float:
 
 def packing_distance(state) -> float:
     """m = d_min (1 - PACKING_COMPRESSION): the closest two centres may come in the packing the bounds assume [d]."""
-    active = np.asarray(state.active, bool)
-    d_min = float(np.min(np.where(active, np.asarray(state.diameter, np.float64), np.inf), initial=np.inf))
+    return _packing_distance(np.asarray(state.active, bool), np.asarray(state.diameter, np.float64))
+
+
+def _packing_distance(active, diameter) -> float:
+    d_min = float(np.min(np.where(active, diameter, np.inf), initial=np.inf))
     return (d_min if np.isfinite(d_min) else 1.0) * (1.0 - PACKING_COMPRESSION)
 
 
 def within_packing(params: Params, pos, state) -> bool:
-    """Whether no two active centres of one system are closer than :func:`packing_distance` (host, a k-d tree on
-    the chord, which is never longer than the geodesic: a pair it does not find is at least that far apart).  Then
-    every bound of :func:`run_capacities` holds at ``pos`` as it does for any pile the run can reach."""
+    """Whether no two active centres of a system are closer than :func:`packing_distance` (host, a k-d tree on
+    the chord, which is never longer than the geodesic: a pair it does not find is at least that far apart), for
+    one system or for every member of an ensemble (``pos`` (M, N, 3), per-member radii).  Then every bound of
+    :func:`run_capacities` holds at ``pos`` as it does for any pile the run can reach."""
     active = np.asarray(state.active, bool)
-    if np.ndim(pos) != 2 or np.ndim(params.radius) != 0:
+    diameter = np.asarray(state.diameter, np.float64)
+    pos = np.asarray(pos, np.float64)
+    if pos.ndim == 2 and np.ndim(params.radius) == 0:
+        members = [(params.surface, pos, active, diameter)]
+    elif pos.ndim == 3 and active.shape == pos.shape[:2]:
+        kind = type(params.surface)
+        radii = np.broadcast_to(np.asarray(params.radius, np.float64), pos.shape[:1])
+        diameters = np.broadcast_to(diameter, active.shape)
+        members = [(kind(float(radii[m])), pos[m], active[m], diameters[m]) for m in range(pos.shape[0])]
+    else:
         return False
-    close = params.surface.host_close_pairs(np.asarray(pos, np.float64)[active], packing_distance(state))
-    return len(close) == 0
+    return all(len(surface.host_close_pairs(p[a], _packing_distance(a, d))) == 0 for surface, p, a, d in members)
 
 
 def allocate(pos, state, params: Params, skin: float):
     """:func:`sphere_md.neighbors.allocate` at ``pos`` for the run loop: sized once for the pile the run can reach.
 
-    At least :func:`run_capacities`.  One system whose start is :func:`within_packing` is not counted (the bounds
-    hold there: four programs fewer to compile or load); otherwise (an ensemble, or a start packed more densely than
-    the bounds assume) the counts at ``pos`` are taken where they are larger.  Capacities never change a result,
-    only whether a chunk overflows and is redone."""
+    At least :func:`run_capacities`.  A start that is :func:`within_packing` (one system, or every member of an
+    ensemble) is not counted (the bounds hold there: four programs fewer to compile or load); otherwise (a start
+    packed more densely than the bounds assume) the counts at ``pos`` are taken where they are larger.  Capacities
+    never change a result, only whether a chunk overflows and is redone."""
     return nl.allocate(pos, state.active, state.diameter, params, skin=skin,
                        minimum=run_capacities(params, state, skin), count=not within_packing(params, pos, state))

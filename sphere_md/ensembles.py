@@ -35,6 +35,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from sphere_md import capacities
+from sphere_md.backend import default_float
 from sphere_md.driver import run_chunks
 from sphere_md.integrators import get_integrator
 from sphere_md.member_states import (  # noqa: F401  (the grid's members, re-exported)
@@ -141,8 +142,10 @@ def _pad_members(tree, n_padded):
 
 def _to_devices(tree, sharding):
     """Place host arrays (leading member axis) on the devices; works across processes (jax.distributed)."""
-    if sharding is None:
-        return jax.tree_util.tree_map(jnp.asarray, tree)
+    if sharding is None:    # the dtype canonicalised on the host: an eager jnp conversion compiles a program a leaf
+        return jax.tree_util.tree_map(
+            lambda x: jax.device_put(np.asarray(x).astype(jax.dtypes.canonicalize_dtype(np.asarray(x).dtype),
+                                                          copy=False)), tree)
 
     def put(x):
         x = np.asarray(x)
@@ -228,7 +231,7 @@ def simulate_members(params: Params, states: State | None, *, steps: int = 10000
                            trajectory=trajectory, guards=guards, chunk_steps=chunk_steps, pairs=pairs, skin=skin)
     integrator, trajectory, t0 = config.stepper, config.trajectory, config.t0
     if dtype is None:
-        dtype = np.dtype(states.theta.dtype) if states is not None else jnp.zeros(()).dtype
+        dtype = np.dtype(states.theta.dtype) if states is not None else default_float()
     params = params.astype(dtype)
     all_steps = np.concatenate([[0], config.record_steps])
     sharding, n_devices = member_sharding() if shard else (None, 1)
@@ -279,7 +282,7 @@ def simulate_members(params: Params, states: State | None, *, steps: int = 10000
     options = dict(integrator=integrator, n_records=chunk, record_every=config.record_every, trajectory=trajectory,
                    guards=config.guards)
     # traced: every run length shares one program; the last record closes at the last step (sphere_md.records)
-    stop_step = jnp.asarray(config.steps)
+    stop_step = jnp.asarray(np.asarray(config.steps, jax.dtypes.canonicalize_dtype(np.int64)))
 
     def keep(_, c, recorded, first_record):
         recorded = _to_host(recorded, n_members)

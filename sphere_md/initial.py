@@ -31,10 +31,10 @@ from __future__ import annotations
 
 import math
 
-import jax.numpy as jnp
 import numpy as np
 from scipy.spatial import cKDTree
 
+from sphere_md.backend import default_float
 from sphere_md.inputs import check_int, check_range
 from sphere_md.params import Params
 from sphere_md.state import State, make_state
@@ -222,7 +222,7 @@ def random_state(params: Params, n: int, *, seed: int = 0, speed: float = 1.0, z
     rng = np.random.default_rng(seed)
     theta, phi = place_disks(params, n, rng, diameter, max_area_fraction)
     v_theta, v_phi = random_velocities(params, theta, rng, speed, zero_momentum, phi)
-    dtype = dtype or jnp.zeros(()).dtype
+    dtype = dtype or default_float()
     diameters = np.broadcast_to(np.asarray(diameter, np.float64), (n,))
     masses = diameters**2 if mass is None else np.broadcast_to(np.asarray(mass, np.float64), (n,))
     return make_state(theta, phi, v_theta, v_phi, diameter=diameters, mass=masses, dtype=dtype)
@@ -234,8 +234,9 @@ def pad_state(state: State, n_total: int) -> State:
     if extra < 0:
         raise ValueError(f"cannot pad {state.n} disks down to {n_total}")
 
-    def pad(x, value):
-        return jnp.concatenate([x, jnp.full((extra,), value, x.dtype)])
+    def pad(x, value):      # on the host: a placed state is host data, and eager jnp would compile a program a field
+        x = np.asarray(x)
+        return np.concatenate([x, np.full((extra,), value, x.dtype)])
 
     return State(pad(state.theta, np.pi / 2), pad(state.phi, 0.0), pad(state.v_theta, 0.0), pad(state.v_phi, 0.0),
                  pad(state.active, False), pad(state.diameter, 1.0), pad(state.mass, 1.0),

@@ -11,9 +11,9 @@ import math
 import warnings
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 
+from sphere_md.backend import default_float
 from sphere_md.initial import (
     MAX_AREA_FRACTION,
     area_fraction,
@@ -114,7 +114,7 @@ def initial_states(params: Params, radii, ns, replicas: int, *, seed: int = 0, s
     ``sphere-md run --bidisperse D1:D2:FRAC --seed seed+r`` (:func:`sphere_md.initial.bidisperse_diameters_for`),
     masses d_i^2, so the sizes differ between replicas as between single runs.
     """
-    dtype = dtype or jnp.zeros(()).dtype
+    dtype = dtype or default_float()
     n_max = max(ns)
     per_radius = member_params(params, radii, band_width)
     states, leaves = [], {name: [] for name in LEAF_NAMES}

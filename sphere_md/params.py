@@ -13,6 +13,7 @@ from __future__ import annotations
 import math
 
 import jax.numpy as jnp
+import numpy as np
 
 from sphere_md._pytree import dataclass, static_field
 from sphere_md.contact_laws import CONTACT_LAWS as CONTACT_LAW_OBJECTS
@@ -106,8 +107,12 @@ class Params:
         """The same parameters with every leaf a scalar array of ``dtype``."""
         import dataclasses
 
-        leaves = {f.name: jnp.asarray(getattr(self, f.name), dtype) for f in dataclasses.fields(self)
-                  if f.name in LEAF_NAMES}
+        def cast(value):    # host numbers on the host (an eager conversion compiles a program), arrays by jnp
+            if isinstance(value, (int, float, np.ndarray, np.generic)):
+                return jnp.asarray(np.asarray(value, dtype))
+            return jnp.asarray(value, dtype)
+
+        leaves = {f.name: cast(getattr(self, f.name)) for f in dataclasses.fields(self) if f.name in LEAF_NAMES}
         return dataclasses.replace(self, **leaves)
 
 

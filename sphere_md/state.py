@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import jax
 import jax.numpy as jnp
+import numpy as np
 
 from sphere_md._pytree import dataclass
 
@@ -41,13 +43,15 @@ def make_state(theta, phi, v_theta, v_phi, active=None, diameter=None, mass=None
     """Build a State from arrays; missing ``active``/``diameter``/``mass`` default to all-True / 1 / 1."""
     theta = jnp.asarray(theta, dtype)
     dtype = theta.dtype
-    ones = jnp.ones_like(theta)
+    # made on the host where the state is host data (an eager jnp.ones compiles a program), traced where it is not
+    xp = jnp if isinstance(theta, jax.core.Tracer) else np
+    ones = jnp.asarray(xp.ones(theta.shape, dtype))
     return State(
         theta=theta,
         phi=jnp.asarray(phi, dtype),
         v_theta=jnp.asarray(v_theta, dtype),
         v_phi=jnp.asarray(v_phi, dtype),
-        active=jnp.ones(theta.shape, bool) if active is None else jnp.asarray(active, bool),
+        active=jnp.asarray(xp.ones(theta.shape, bool)) if active is None else jnp.asarray(active, bool),
         diameter=ones if diameter is None else jnp.asarray(diameter, dtype),
         mass=ones if mass is None else jnp.asarray(mass, dtype),
         omega=None if omega is None else jnp.asarray(omega, dtype),

@@ -9,12 +9,12 @@ import dataclasses
 from collections.abc import Callable, Sequence
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 import xarray as xr
 
 from sphere_md import checkpoint as ckpt
 from sphere_md import series as series_table
+from sphere_md.backend import default_float
 from sphere_md.compile_cache import TIMING_ATTRS
 from sphere_md.ensembles import (
     _STATE_FIELDS,
@@ -183,7 +183,7 @@ def sweep(params: Params, radii: Sequence[float], ns: Sequence[int], replicas: i
         bidisperse = tuple(float(v) for v in bidisperse)
     check_grid(params, radii, ns, dt=dt, band_width=band_width, force=force, bidisperse=bidisperse)
     mode = resolve_pairs(config.pairs, max(ns), params.spin)
-    dtype = np.dtype(dtype or jnp.zeros(()).dtype)
+    dtype = np.dtype(dtype or default_float())
     batched_params, states = initial_states(params, radii, ns, replicas, seed=seed, speed=speed,
                                             zero_momentum=zero_momentum, band_width=band_width, dtype=dtype,
                                             max_area_fraction=0.9 if force else MAX_AREA_FRACTION,

@@ -138,8 +138,15 @@ def test_a_start_within_the_packing_is_not_counted_and_gets_the_same_list():
     squeezed = dataclasses.replace(state, theta=theta, phi=phi)
     pos, _ = params.surface.embed(squeezed.theta, squeezed.phi, squeezed.v_theta, squeezed.v_phi)
     assert not capacities.within_packing(params, pos, squeezed)
-    # an ensemble (a member axis) is always counted
-    assert not capacities.within_packing(params, np.stack([pos, pos]), squeezed)
+    # an ensemble (a member axis, per-member radii): within the packing when every member is
+    gas, _ = params.surface.embed(state.theta, state.phi, state.v_theta, state.v_phi)
+    members = dataclasses.replace(state, **{f: np.stack([np.asarray(getattr(state, f)), np.asarray(getattr(squeezed, f))])
+                                            for f in ("theta", "phi", "v_theta", "v_phi", "active", "diameter", "mass")})
+    both = dataclasses.replace(params, radius=np.array([6.0, 6.0]))
+    assert capacities.within_packing(both, np.stack([gas, gas]), dataclasses.replace(
+        members, active=np.stack([np.asarray(state.active)] * 2)))
+    assert not capacities.within_packing(both, np.stack([gas, pos]), members)
+    assert not capacities.within_packing(params, np.stack([pos, pos]), squeezed)      # shapes that do not fit
 
 
 def _run_log(tmp_path, *options):

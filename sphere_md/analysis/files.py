@@ -5,13 +5,13 @@ from __future__ import annotations
 
 import os
 
-import jax.numpy as jnp
 import numpy as np
 import xarray as xr
 
 from sphere_md.analysis.dynamics import contact_stress, coordination, granular_temperature
 from sphere_md.analysis.geometry import _da
 from sphere_md.analysis.structure import bond_order, defects, pair_correlation
+from sphere_md.backend import default_float
 from sphere_md.io import open_sphere_md, params_from_attrs
 from sphere_md.params import LEAF_NAMES, Params
 from sphere_md.state import State, make_state
@@ -56,7 +56,7 @@ def state_from_dataset(ds_or_path, record: int | None = None) -> State:
         nan = np.full_like(theta, np.nan, dtype=np.float64)
         fields = [theta, ds["trajectory_phi"].isel(time=record).values, nan, nan]
     return make_state(*(np.asarray(f, np.float64) for f in fields), active=active, diameter=diameter, mass=mass,
-                      dtype=jnp.zeros(()).dtype)
+                      dtype=default_float())
 
 
 def _scalars(ds: xr.Dataset, prefix=""):
