@@ -33,3 +33,11 @@ def write_text(path, text: str) -> None:
     tmp = path.with_suffix(path.suffix + ".tmp")
     tmp.write_text(text)
     os.replace(tmp, path)
+
+
+def publish(text: str, path=None) -> int:
+    """Print a script's result table and, with ``path``, write it there (:func:`write_text`); the exit status 0."""
+    print(text)
+    if path:
+        write_text(path, text)
+    return 0

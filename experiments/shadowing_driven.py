@@ -34,7 +34,7 @@ from scipy import stats  # noqa: E402
 
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent.parent))
 
-from batch_files import cached_batch, write_text  # noqa: E402  (experiments/, the script's own folder)
+from batch_files import cached_batch, publish  # noqa: E402  (experiments/, the script's own folder)
 
 from sphere_md.params import LEAF_NAMES, Params  # noqa: E402
 from sphere_md.run_loop import initial_carry, scan_records  # noqa: E402
@@ -141,11 +141,7 @@ def main(argv=None) -> int:
                          f"{mean - value:.3g} [{d_low:.3g}, {d_high:.3g}] | {verdict} |")
         else:
             lines.append(f"| {name} | {mean:.4g} | {se:.2g} | [{low:.3g}, {high:.3g}] | – | – | – | – |")
-    text = "\n".join(lines) + "\n"
-    print(text)
-    if args.results:
-        write_text(args.results, text)
-    return 0
+    return publish("\n".join(lines) + "\n", args.results)
 
 
 if __name__ == "__main__":

@@ -31,7 +31,7 @@ from scipy import stats  # noqa: E402
 
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent.parent))
 
-from batch_files import write_text  # noqa: E402  (experiments/, the script's own folder)
+from batch_files import publish  # noqa: E402  (experiments/, the script's own folder)
 
 from sphere_md.shadowing import nilss  # noqa: E402
 
@@ -96,11 +96,7 @@ def main(argv=None) -> int:
              "| parameter | NILSS | finite differences | SE | 95 % CI | NILSS is |", "|---|---:|---:|---:|---|---|"]
     lines += [f"| {n} | {v:.4g} | {m:.4g} | {s:.2g} | [{lo:.3g}, {hi:.3g}] | {w} the interval |"
               for n, v, m, s, lo, hi, w in rows]
-    text = "\n".join(lines) + "\n"
-    print(text)
-    if args.results:
-        write_text(args.results, text)
-    return 0
+    return publish("\n".join(lines) + "\n", args.results)
 
 
 if __name__ == "__main__":

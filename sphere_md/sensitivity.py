@@ -133,6 +133,19 @@ class SensitivityResult:
     params: Params
     options: dict
 
+    @classmethod
+    def of_replicas(cls, value, grad, wrt, times, kinetic_energy, status, params, options) -> SensitivityResult:
+        """The result of each replica's J (K,) and dJ/dp (K, P) for the names ``wrt``: means and standard errors."""
+        j_mean, j_err = _mean_stderr(value)
+        g_mean, g_err = _mean_stderr(grad)
+        return cls(objective=float(j_mean), objective_stderr=float(j_err),
+                   gradient={name: float(g_mean[i]) for i, name in enumerate(wrt)},
+                   gradient_stderr={name: float(g_err[i]) for i, name in enumerate(wrt)},
+                   objective_replicas=np.asarray(value, np.float64),
+                   gradient_replicas={name: np.asarray(grad[:, i], np.float64) for i, name in enumerate(wrt)},
+                   time=times, kinetic_energy=np.asarray(kinetic_energy, np.float64), status=status, params=params,
+                   options=options)
+
     def to_xarray(self, attrs: dict | None = None):
         """The contract.md ``sensitivity`` layout: ``objective``, ``d_objective_d_<name>``, and with K > 1
         ``<variable>_stderr``; plus each replica's values (``*_replicas`` over ``replica``) and KE series."""
@@ -236,8 +249,6 @@ def sensitivity(params: Params, state_or_states=None, wrt=DEFAULT_WRT, *, steps:
         _, nbrs = _until_fits(run(False), nbrs, p, states)
     (value, grad, ke, fault, _), nbrs = _until_fits(run(True), nbrs, p, states)
     wrt = static["wrt"]
-    j_mean, j_err = _mean_stderr(value)
-    g_mean, g_err = _mean_stderr(grad)
     options = dict(steps=steps, dt=dt, record_every=record_every, average_from=average_from,
                    integrator=integrator.name, method="window", mode=mode, window=window, replicas=int(value.shape[0]),
                    t0=t0,
@@ -246,14 +257,7 @@ def sensitivity(params: Params, state_or_states=None, wrt=DEFAULT_WRT, *, steps:
                    pair_backward=pair_backward if (mode == "reverse" and nbrs is None) else "autodiff")
     if nbrs is not None:
         options["skin"] = float(np.max(np.asarray(nbrs.skin)))
-    return SensitivityResult(
-        objective=float(j_mean), objective_stderr=float(j_err),
-        gradient={name: float(g_mean[i]) for i, name in enumerate(wrt)},
-        gradient_stderr={name: float(g_err[i]) for i, name in enumerate(wrt)},
-        objective_replicas=np.asarray(value, np.float64),
-        gradient_replicas={name: np.asarray(grad[:, i], np.float64) for i, name in enumerate(wrt)},
-        time=times, kinetic_energy=np.asarray(ke, np.float64), status=_status(fault), params=params,
-        options=options)
+    return SensitivityResult.of_replicas(value, grad, wrt, times, ke, _status(fault), params, options)
 
 
 def _by_shadowing(params, states, wrt, config, average_from, adjoint, seed) -> SensitivityResult:
@@ -266,8 +270,6 @@ def _by_shadowing(params, states, wrt, config, average_from, adjoint, seed) -> S
     ke, status = kinetic_energy_series(params, states, steps=config.steps, dt=config.dt,
                                        record_every=config.record_every, integrator=config.stepper.name,
                                        t0=config.t0, guards=config.guards, pairs="all")
-    j_mean, j_err = _mean_stderr(value)
-    g_mean, g_err = _mean_stderr(grad)
     mean_exponents = exponents.mean(axis=0)
     options = dict(steps=config.steps, dt=config.dt, record_every=config.record_every, average_from=average_from,
                    integrator=config.stepper.name, method="shadowing", unstable=adjoint.unstable,
@@ -275,14 +277,8 @@ def _by_shadowing(params, states, wrt, config, average_from, adjoint, seed) -> S
                    guards=int(config.guards), pairs="all", window=None,
                    largest_exponent=float(mean_exponents.max()), last_exponent=float(mean_exponents[-1]),
                    positive_exponents=int(np.sum(mean_exponents > 0)))
-    return SensitivityResult(
-        objective=float(j_mean), objective_stderr=float(j_err),
-        gradient={name: float(g_mean[i]) for i, name in enumerate(wrt)},
-        gradient_stderr={name: float(g_err[i]) for i, name in enumerate(wrt)},
-        objective_replicas=np.asarray(value, np.float64),
-        gradient_replicas={name: np.asarray(grad[:, i], np.float64) for i, name in enumerate(wrt)},
-        time=record_times(config.steps, config.dt, config.record_every, config.t0), kinetic_energy=ke,
-        status=status, params=params, options=options)
+    return SensitivityResult.of_replicas(value, grad, wrt, record_times(config.steps, config.dt, config.record_every,
+                                                                        config.t0), ke, status, params, options)
 
 
 def objective_replicas(params: Params, states: State, *, steps: int, dt: float, record_every: int,
