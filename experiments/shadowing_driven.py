@@ -36,42 +36,26 @@ sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent.parent))
 
 from batch_files import cached_batch, publish  # noqa: E402  (experiments/, the script's own folder)
 
-from sphere_md.params import LEAF_NAMES, Params  # noqa: E402
-from sphere_md.run_loop import initial_carry, scan_records  # noqa: E402
+from sphere_md.params import Params  # noqa: E402
+from sphere_md.run_config import RunConfig  # noqa: E402
 from sphere_md.sensitivity import ensemble_states  # noqa: E402
-from sphere_md.shadowing import nilss  # noqa: E402
+from sphere_md.shadowing import steady_state_shadowing  # noqa: E402
 
 PARAMS = ("gamma_n", "gamma_s", "k_n")
 
 
-def kinetic_energy(carry, params):
-    state = carry.integrator
-    return 0.5 * jnp.sum(state.mass * state.active * jnp.sum(state.vel * state.vel, -1))
-
-
 def one_replica(params, n, seed, dt, average_from, horizon, unstable, segment):
-    state = jax.tree_util.tree_map(lambda x: x[0], ensemble_states(params, n, 1, seed=seed, dtype=jnp.float64))
-    carry = initial_carry(state, params, "verlet")
-    record = 50
-    spin_up = jax.jit(lambda c, p: scan_records(c, p, jnp.asarray(dt), jnp.asarray(0.0), integrator="verlet",
-                                                n_records=int(round(average_from / dt / record)),
-                                                record_every=record)[0])
-    carry = spin_up(carry, params)
-
-    def step(c, p):
-        return scan_records(c, p, jnp.asarray(dt), jnp.asarray(0.0), integrator="verlet", n_records=1,
-                            record_every=1, guards=False)[0]
-
-    zero = params.replace(**{f: 0.0 for f in LEAF_NAMES})
-    directions = [zero.replace(**{name: 1.0}) for name in PARAMS]
-    steps = int(round((horizon - average_from) / dt))
+    """One replica's NILSS (sphere_md.shadowing.steady_state_shadowing: the spin-up to average_from, then the
+    tangents over [average_from, horizon]), as a Dataset."""
+    states = ensemble_states(params, n, 1, seed=seed, dtype=jnp.float64)
+    config = RunConfig(steps=int(round(horizon / dt)), dt=dt, record_every=50, pairs="all")
     started = time.perf_counter()
-    result = nilss(step, kinetic_energy, carry, params, segments=steps // segment, segment_steps=segment,
-                   unstable=unstable, directions=directions, seed=seed)
-    return xr.Dataset({"gradient": ("param", result.gradient), "shadow_norm": ("param", result.shadow_norm),
-                       "exponents": ("direction", result.exponents / dt)},
+    value, gradient, exponents, norm = steady_state_shadowing(params, states, PARAMS, config, average_from,
+                                                              unstable, segment, seed=seed)
+    return xr.Dataset({"gradient": ("param", gradient[0]), "shadow_norm": ("param", norm[0]),
+                       "exponents": ("direction", exponents[0])},
                       coords={"param": list(PARAMS)},
-                      attrs={"value": result.value, "seed": seed, "unstable": unstable, "segment": segment,
+                      attrs={"value": float(value[0]), "seed": seed, "unstable": unstable, "segment": segment,
                              "horizon": horizon, "average_from": average_from, "dt": dt,
                              "wall_time_s": time.perf_counter() - started})
 

@@ -129,9 +129,10 @@ def main(argv=None) -> int:
             minus[h] = time_averages(np.concatenate([d.kinetic_energy_minus.values for d in parts]), times,
                                      horizons, args.average_from)
         for k, horizon in enumerate(horizons):
-            h = choose_step({s: v[:, k] for s, v in plus.items()}, {s: v[:, k] for s, v in minus.items()})
-            est = central_difference(plus[h][:, k], minus[h][:, k], h)
-            moved = step_difference({s: v[:, k] for s, v in plus.items()}, {s: v[:, k] for s, v in minus.items()}, h)
+            plus_k, minus_k = ({s: v[:, k] for s, v in runs.items()} for runs in (plus, minus))
+            h = choose_step(plus_k, minus_k)
+            est = central_difference(plus_k[h], minus_k[h], h)
+            moved = step_difference(plus_k, minus_k, h)
             rows.append(dict(system=args.system, param=name, horizon=horizon, h=h, rel_h=h / p0, step_moved=moved,
                              p0=p0, **est))
     text = table(rows, args, wall)

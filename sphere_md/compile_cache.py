@@ -113,14 +113,19 @@ _COMPILE_EVENTS = ("/jax/core/compile/jaxpr_trace_duration", "/jax/core/compile/
 class CompileTally:
     """What a block of code spent on compilation, from JAX's own events (:func:`compile_time`).
 
-    seconds   tracing + lowering to MLIR + XLA compilation (a cache load counts its load time) [s]
-    programs  programs XLA compiled (backend compilations that were not persistent-cache hits)
-    loaded    programs loaded from the persistent cache
+    seconds       tracing + lowering to MLIR + XLA compilation (a cache load counts its load time) [s]
+    backend_runs  backend compilations JAX ran (a persistent-cache hit is one too: it loads instead)
+    loaded        programs loaded from the persistent cache
+    programs      programs XLA compiled: backend_runs - loaded
     """
 
     seconds: float = 0.0
-    programs: int = 0
+    backend_runs: int = 0
     loaded: int = 0
+
+    @property
+    def programs(self) -> int:
+        return self.backend_runs - self.loaded
 
     def as_attrs(self, wall: float | None = None) -> dict:
         """File attributes: compile_time_s, programs_compiled, programs_loaded, and with ``wall`` (the block's
@@ -139,19 +144,14 @@ def compile_time():
     import jax.monitoring as monitoring
 
     tally = CompileTally()
-    compiles = [0]
 
     def on_duration(name, seconds, **_):
         if name in _COMPILE_EVENTS:
             tally.seconds += seconds
-            if name == _COMPILE_EVENTS[2]:
-                compiles[0] += 1
-                tally.programs = compiles[0] - tally.loaded
+            tally.backend_runs += name == _COMPILE_EVENTS[2]
 
     def on_event(name, **_):
-        if name == "/jax/compilation_cache/cache_hits":
-            tally.loaded += 1
-            tally.programs = compiles[0] - tally.loaded
+        tally.loaded += name == "/jax/compilation_cache/cache_hits"
 
     monitoring.register_event_duration_secs_listener(on_duration)
     monitoring.register_event_listener(on_event)

@@ -143,9 +143,11 @@ def _pad_members(tree, n_padded):
 def _to_devices(tree, sharding):
     """Place host arrays (leading member axis) on the devices; works across processes (jax.distributed)."""
     if sharding is None:    # the dtype canonicalised on the host: an eager jnp conversion compiles a program a leaf
-        return jax.tree_util.tree_map(
-            lambda x: jax.device_put(np.asarray(x).astype(jax.dtypes.canonicalize_dtype(np.asarray(x).dtype),
-                                                          copy=False)), tree)
+        def canonical(x):
+            x = np.asarray(x)
+            return jax.device_put(x.astype(jax.dtypes.canonicalize_dtype(x.dtype), copy=False))
+
+        return jax.tree_util.tree_map(canonical, tree)
 
     def put(x):
         x = np.asarray(x)

@@ -234,16 +234,14 @@ class ForceModel:
         against the one ``params`` names (ValueError, one line, on a disagreement: Params is what the files
         record), and those params name where the model leaves a part out.  On a flat surface every ablation is the
         correct model (:func:`sphere_md.ablations.ablation_of`)."""
-        surface = params.surface
-        named = (type(surface), boundary_of(params), contact_law(params), ABLATION_RULES[params.ablation])
-        given = (self.surface, self.boundary, self.law, self.ablation)
-        for what, mine, theirs, label in zip(("surface", "boundary", "contact law", "ablation"), given, named,
-                                             (params.surface_name, _name(named[1]), params.contact_law,
-                                              params.ablation), strict=True):
-            if mine is not None and mine is not theirs and mine != theirs:
+        named = force_model_of(params)
+        for field, what in (("surface", "surface"), ("boundary", "boundary"), ("law", "contact law"),
+                            ("ablation", "ablation")):
+            mine, theirs = getattr(self, field), getattr(named, field)
+            if mine is not None and mine != theirs:
                 raise ValueError(f"this force model's {what} is {_name(mine)!r} and the Params it is evaluated "
-                                 f"with name {label!r}: build the Params with the same {what}")
-        return ModelParts(surface, named[1], named[2], ablation_of(params))
+                                 f"with name {_name(theirs)!r}: build the Params with the same {what}")
+        return ModelParts(params.surface, named.boundary, named.law, ablation_of(params))
 
     def source(self, state):
         return source_for(state.neighbors if isinstance(state, ContactState) else state) if self.pairs is None \

@@ -208,12 +208,14 @@ def _least_squares_shadow(cs, ds, rs, bs):
     return solution[:n_a].reshape(segments, m, -1)
 
 
-def steady_state_shadowing(params, states, wrt, config, average_from: float, unstable: int, segment_steps: int):
+def steady_state_shadowing(params, states, wrt, config, average_from: float, unstable: int, segment_steps: int,
+                           seed: int = 0):
     """NILSS derivatives of each replica's mean KE over [average_from, T] (the kinetic energy at every step),
     for :func:`sphere_md.sensitivity` with ``method="shadowing"``: per replica, the run up to ``average_from``
     without derivatives (the spin-up: the transient is not shadowed), then :func:`nilss` over the rest with
     ``unstable`` tangents on segments of ``segment_steps``; steps beyond the last whole segment are left out.
-    All pairs (the list's overflow redo has no place inside the tangent run).
+    All pairs (the list's overflow redo has no place inside the tangent run).  Replica r's first tangents are
+    drawn from ``seed + r``.
 
     Returns (J (K,), dJ/dp (K, P), the first ``unstable`` Lyapunov exponents per time unit (K, m), |v|^2 (K, P)).
     """
@@ -247,9 +249,9 @@ def steady_state_shadowing(params, states, wrt, config, average_from: float, uns
         state = jax.tree_util.tree_map(lambda x, r=r: x[r], states)
         carry = initial_carry(state, params, integrator, t0=t0)
         if spin_steps:
-            carry = spin_up(carry, params, spin_steps, 1)
+            carry = spin_up(carry, params, 1, spin_steps)      # one record: no force evaluation per step for it
         result = nilss(step, kinetic_energy, carry, params, segments=segments, segment_steps=segment_steps,
-                       unstable=unstable, directions=directions, seed=r)
+                       unstable=unstable, directions=directions, seed=seed + r)
         values.append(result.value)
         gradients.append(result.gradient)
         exponents.append(result.exponents / dt)

@@ -159,8 +159,8 @@ def reproduce(out_dir, grid_name: str = "quick", progress: bool = True) -> str:
     os.makedirs(out_dir, exist_ok=True)
     started = time.perf_counter()
     with compile_time() as compiled:
-        text = _reproduce(out_dir, grid, progress)
-    parts = runner.study_timing(list(_tables_of(out_dir)))
+        text, tables = _reproduce(out_dir, grid, progress)
+    parts = runner.study_timing(tables.values())
     _log(progress, f"done in {time.perf_counter() - started:.0f} s: {os.path.join(out_dir, 'REPORT.md')}; this "
                    f"process compiled {compiled.programs} programs in {compiled.seconds:.0f} s (loaded "
                    f"{compiled.loaded} from the cache)" + (
@@ -170,15 +170,8 @@ def reproduce(out_dir, grid_name: str = "quick", progress: bool = True) -> str:
     return text
 
 
-def _tables_of(out_dir):
-    """The study tables of a reproduction folder (their attributes carry each study's timing)."""
-    for name in sorted(os.listdir(out_dir)):
-        if name.startswith("table_") and name.endswith(".nc"):
-            with xr.open_dataset(os.path.join(out_dir, name)) as table:
-                yield xr.Dataset(attrs=dict(table.attrs))
-
-
-def _reproduce(out_dir, grid, progress) -> str:
+def _reproduce(out_dir, grid, progress):
+    """(REPORT.md's text, the study tables by name: their attributes carry each study's timing)."""
     tables = {}
     all_studies = specs.studies(grid)
     for k, study in enumerate(all_studies):
@@ -191,4 +184,4 @@ def _reproduce(out_dir, grid, progress) -> str:
     figures(out_dir, tables, grid, progress)
     if grid.variant_replicas:
         mechanism_figure(out_dir, tables, grid)
-    return report_from_dir(out_dir)
+    return report_from_dir(out_dir), tables
