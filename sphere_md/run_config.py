@@ -22,6 +22,7 @@ from sphere_md import records
 from sphere_md.inputs import InputError, check_int, check_range
 from sphere_md.integrators import Integrator, get_integrator
 from sphere_md.integrators import available as available_integrators
+from sphere_md.neighbors import constants as nl_constants
 from sphere_md.pair_sources import PAIR_BACKWARDS
 from sphere_md.validation import validate_run_options
 
@@ -33,8 +34,8 @@ PAIRS = ("auto", "all", "neighbor")
 # (On a GPU the dense all-pairs loop is relatively cheaper; the crossover there is unmeasured.)
 AUTO_NEIGHBOR_MIN_N = 64
 
-# Verlet skin of the neighbor list [d]: rebuilds every ~skin / (4 v dt) steps against (1 + skin)^2 more pairs.
-DEFAULT_SKIN = 0.3
+# Verlet skin of the neighbor list [d] (sphere_md.neighbors.constants has the measurement behind it).
+DEFAULT_SKIN = nl_constants.DEFAULT_SKIN
 
 
 def choose_chunk(n_records: int, target: int) -> int:

@@ -52,7 +52,7 @@ Inactive disks are put in a sentinel cell: they are no one's candidate and their
 The contact list (the run loop's pair loop).  Most half-list pairs are not touching (at N = 16 000 in the
 benchmark's state: 31 000 pairs closer than 1.3 d, 2 300 touching, 20 000 closer than 1.075 d), and a vectorised
 law costs the same for every slot.  So the run loop evaluates the law over a second, shorter list: the half-list
-pairs closer than d_ij + s at its own build, s = CONTACT_FRACTION skin (1/12), compacted into ``contact_capacity``
+pairs closer than d_ij + s at its own build, s = CONTACT_FRACTION skin (1/4), compacted into ``contact_capacity``
 slots and interleaved so that neighbouring slots hold different disks (:func:`contact_table`, kept as the list's
 :class:`PairTable` with its build positions as ``reference``).  It holds every touching pair at a force evaluation
 if (1) every disk is within s / 2 of the contact list's build (a pair touching now was closer than d_ij + s then)
@@ -60,7 +60,7 @@ and (2) at that build every disk was within (skin - s) / 2 of the list's own bui
 d_ij + s + (skin - s) <= d_max + skin at the list's build: it is in the half list).  :func:`update` keeps both at
 the positions it is given: it remakes the contact list alone from the half list (~0.6 ms at N = 16 000, against
 ~6.5 ms for the whole list) when a disk has moved REBUILD_FRACTION s = s / 2 (1 - 1e-2) since its build, and the
-whole list as well when some disk is then beyond CONTACT_BUILD_FRACTION skin = (skin - s) / 2 = 11/24 skin of the
+whole list as well when some disk is then beyond CONTACT_BUILD_FRACTION skin = (skin - s) / 2 = 3/8 skin of the
 list's build.  (1) implies the list's own skin / 2 invariant; :func:`check_step` checks (1) for a list with a
 contact list.  The model with spin keeps its tangential springs per half-list slot (row order, where they are
 remapped by pair after a rebuild) and runs the law over the half list interleaved (:func:`spin_table`: the same

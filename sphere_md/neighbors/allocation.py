@@ -16,7 +16,7 @@ import numpy as np
 from sphere_md.ablations import reach_margin
 from sphere_md.boundaries import near_walls
 from sphere_md.neighbors.cells import _cells, _close_candidates, _stencil, grid_for
-from sphere_md.neighbors.constants import CONTACT_MARGIN, CONTACT_MULTIPLIER
+from sphere_md.neighbors.constants import CONTACT_MARGIN, CONTACT_MULTIPLIER, DEFAULT_SKIN
 from sphere_md.neighbors.tables import _near_pairs
 from sphere_md.neighbors.verlet_list import Capacities, NeighborList, _aligned, rebuild
 from sphere_md.params import LEAF_NAMES, Params
@@ -84,7 +84,7 @@ def _contact_count(nbrs, pos, active, diameter, params, batched):
     return _maybe_vmap(one, batched)(nbrs, pos, active, diameter, params)
 
 
-def allocate(pos, active, diameter, params: Params, skin: float = 0.3, capacity_multiplier: float = 1.25,
+def allocate(pos, active, diameter, params: Params, skin: float = DEFAULT_SKIN, capacity_multiplier: float = 1.25,
              cell_capacity: int | None = None, max_neighbors: int | None = None, max_pairs: int | None = None,
              max_contacts: int | None = None, min_cell_capacity: int = 1, min_neighbors: int = 1, min_pairs: int = 1,
              min_contacts: int = 1, max_walls: int | None = None, min_walls: int = 1,

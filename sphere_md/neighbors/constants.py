@@ -7,6 +7,12 @@ from __future__ import annotations
 _CELL_SAFETY = 1.0 + 1e-3
 
 
+# The list's default Verlet skin [d]: rebuilds every ~skin / (4 v dt) steps against (1 + skin)^2 more pairs.  0.5
+# with the contact skin 1/4 of it ran at 0.80-0.91 of the step time of 0.3 with 1/12, from N = 100 to 64 000,
+# falling or settled (docs/results/performance.md, session 18).
+DEFAULT_SKIN = 0.5
+
+
 # The list is complete while every disk is within this fraction of the skin of its reference position ...
 VALID_FRACTION = 0.5
 
@@ -17,10 +23,11 @@ REBUILD_FRACTION = VALID_FRACTION * (1.0 - 1e-2)
 
 
 # The contact list's skin, as a fraction of the list's skin, and the distance from the list's build beyond which
-# a contact build rebuilds the whole list first, (1 - CONTACT_FRACTION) / 2 = 11/24 of the skin: then every pair
-# the contact list looks for is in the list (module docstring).  1/12: the fastest of 1/4, 1/8, 1/12 and 1/16 at
-# N = 16 000 (fewer law slots against more contact builds; docs/results/performance.md, "Tuning").
-CONTACT_FRACTION = 1 / 12
+# a contact build rebuilds the whole list first, (1 - CONTACT_FRACTION) / 2 = 3/8 of the skin: then every pair
+# the contact list looks for is in the list (module docstring).  1/4 of the default skin (0.125 d) keeps the
+# contact capacity at its planar bound 3 N (sphere_md.capacities: s < 0.13 d), so the wider contact skin costs no
+# law slots and a falling disk remakes the contact list 5x less often (docs/results/performance.md, "Tuning").
+CONTACT_FRACTION = 1 / 4
 
 
 CONTACT_BUILD_FRACTION = 0.5 * (1.0 - CONTACT_FRACTION)

@@ -220,7 +220,7 @@ def rebuild_contacts(nbrs: NeighborList, pos, active, params: Params, statics) -
     """The list with its contact list rebuilt at ``pos`` from its half list (``statics`` = (diameter, mass)).
 
     The half list must hold every pair closer than d_max + contact skin at ``pos``: true while every disk is within
-    (skin - contact skin) / 2 = 11/24 skin of the list's build (module docstring).
+    (skin - contact skin) / 2 = 3/8 skin of the list's build (module docstring).
     """
     table, count = contact_table(nbrs.pair_i, nbrs.pair_j, pos, active, *statics, params, nbrs.contact_skin,
                                  nbrs.contact_capacity)

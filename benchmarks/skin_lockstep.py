@@ -1,0 +1,90 @@
+"""Lockstep A/B of the neighbor list's skin and contact fraction, through `sphere_md.simulate`, ABBA per chunk.
+
+    python benchmarks/skin_lockstep.py SKIN_A,FRACTION_A SKIN_B,FRACTION_B N CHUNK
+    WORKLOAD=settled STEPS=5000 python benchmarks/skin_lockstep.py 0.3,0.0833333 0.5,0.25 16000 250
+
+Two child processes run the same system (the falling pile of benchmarks/falling_pile.py, or with WORKLOAD=settled
+the settled packing of benchmarks/throughput.py) with the two (skin, sphere_md.neighbors.CONTACT_FRACTION) pairs;
+each waits in `simulate`'s chunk callback until told to go, so the two alternate chunk by chunk (ABBA) and a
+shared machine's drifting load hits both alike.  Printed: both per-chunk ms/step series, their means and the
+median of the per-chunk ratios b / a.  Behind DEFAULT_SKIN and CONTACT_FRACTION (docs/results/performance.md,
+session 18).  Not a test.
+"""
+import json
+import os
+import statistics
+import subprocess
+import sys
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+CHILD = r'''
+import sys, time, math, os
+os.environ.setdefault("SPHERE_MD_CACHE_DIR", "off")
+skin = float(sys.argv[1]); cf = float(sys.argv[2]); n = int(sys.argv[3]); chunk = int(sys.argv[4])
+import jax
+import sphere_md.neighbors as nl
+import sphere_md.neighbors.verlet_list as vl
+nl.CONTACT_FRACTION = cf; vl.CONTACT_FRACTION = cf
+vl.CONTACT_BUILD_FRACTION = 0.5 * (1 - cf); nl.CONTACT_BUILD_FRACTION = 0.5 * (1 - cf)
+from sphere_md import simulate
+from sphere_md.initial import random_state
+from sphere_md.params import Params
+if os.environ.get("WORKLOAD") == "settled":
+    sys.path.insert(0, os.environ["BENCHMARKS_DIR"])
+    import throughput as tp
+    p, st = tp.sphere_system(n, 0.6, "float32")
+else:
+    R = math.sqrt(n / (0.5 * 4 * math.pi * math.sin(math.radians(45))))
+    p = Params(radius=R, latitude=math.radians(45))
+    st = random_state(p, n, seed=0, speed=1.0, dtype=jax.numpy.float32)
+steps = int(os.environ.get("STEPS", 8500))
+last = [None]
+def cb(_):
+    now = time.perf_counter()
+    print("ready" if last[0] is None else 1e3 * (now - last[0]) / chunk, flush=True)
+    sys.stdin.readline()
+    last[0] = time.perf_counter()
+res = simulate(p, st, steps=steps, dt=1e-3, record_every=chunk, chunk_steps=chunk, pairs="neighbor", skin=skin, callback=cb)
+print("builds", res.neighbor_stats, flush=True)
+'''
+def _start(variant: str, n: int, chunk: int) -> subprocess.Popen:
+    skin, fraction = variant.split(",")
+    env = dict(os.environ, JAX_PLATFORMS="cpu", BENCHMARKS_DIR=HERE, PYTHONPATH=os.path.dirname(HERE))
+    return subprocess.Popen([sys.executable, "-c", CHILD, skin, fraction, str(n), str(chunk)], stdin=subprocess.PIPE,
+                            stdout=subprocess.PIPE, text=True, env=env)
+
+
+def main():
+    a, b, n, chunk = sys.argv[1], sys.argv[2], int(sys.argv[3]), int(sys.argv[4])
+    procs = {"a": _start(a, n, chunk), "b": _start(b, n, chunk)}
+    for proc in procs.values():       # each child's first chunk (compilation) is not timed
+        assert proc.stdout.readline().strip() == "ready"
+    times = {"a": [], "b": []}
+    finished, k = False, 0
+    while not finished:
+        for label in (("a", "b") if k % 2 == 0 else ("b", "a")):
+            procs[label].stdin.write("go\n")
+            procs[label].stdin.flush()
+            line = procs[label].stdout.readline().strip()
+            if line.startswith("builds") or not line:
+                finished = True
+                print(label, line)
+                continue
+            times[label].append(float(line))
+        k += 1
+    m = min(len(times["a"]), len(times["b"]))
+    ratios = [y / x for x, y in zip(times["a"][:m], times["b"][:m], strict=True)]
+    print(json.dumps(dict(a=a, b=b, a_mean=sum(times["a"][:m]) / m, b_mean=sum(times["b"][:m]) / m,
+                          median_ratio=statistics.median(ratios), a_ms=[round(x, 2) for x in times["a"]],
+                          b_ms=[round(x, 2) for x in times["b"]])))
+    for proc in procs.values():
+        try:
+            proc.stdin.write("go\n" * 3)
+            proc.stdin.close()
+        except BrokenPipeError:
+            pass
+        proc.wait(timeout=60)
+
+
+if __name__ == "__main__":
+    main()
