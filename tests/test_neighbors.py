@@ -419,7 +419,7 @@ def test_vmap_over_two_members_with_different_radii():
     params = jax.tree_util.tree_map(lambda *x: jnp.stack([jnp.asarray(v) for v in x]), *members)
     state = jax.tree_util.tree_map(stack, *states)
     pos, vel = jax.vmap(lambda s, p: to_embedded(s.theta, s.phi, s.v_theta, s.v_phi, p.radius, p.flat))(state, params)
-    nbrs = neighbors.allocate(pos, state.active, state.diameter, params)
+    nbrs = neighbors.allocate(pos, state.active, state.diameter, params, skin=0.3)   # the move below: > skin / 2
     assert nbrs.idx.shape[0] == 2 and not bool(jnp.any(nbrs.overflow))
     pairs = jax.jit(jax.vmap(neighbors.neighbor_pairs))(pos, vel, state.active, state.diameter, state.mass, params, nbrs)
     for m, p in enumerate(members):

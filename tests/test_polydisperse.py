@@ -154,7 +154,7 @@ def test_bidisperse_run_neighbor_list_equals_all_pairs():
     params = params.astype(jnp.float64)
     run = dict(steps=200, dt=1e-3, record_every=20)
     a = simulate(params, state, pairs="all", **run)
-    b = simulate(params, state, pairs="neighbor", **run)
+    b = simulate(params, state, pairs="neighbor", skin=0.3, **run)   # a skin that this run's motion rebuilds
     assert (a.options["pairs"], b.options["pairs"]) == ("all", "neighbor")
     assert a.status == b.status == "complete" and a.fault is None and b.fault is None
     assert b.neighbor_stats["builds"] >= 2
