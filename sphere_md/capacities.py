@@ -33,7 +33,7 @@ hexagonal packing and has a margin of two pairs per disk for disordered piles.  
 times the static overlap at the bottom of the deepest pile the benchmarks run (m g H / K_n ~ 0.02 d at R = 60).  A
 fall's impacts go deeper (:func:`overlap_bound`, a head-on pair at twice the fall speed: 0.17 d at the default
 R = 10, 0.41 d at R = 60), but momentarily and for few disks at once: on the falling pile the largest counts met
-stay 1.4-3.5x below the bounds at N = 100, 4 000 and 16 000 (experiments/capacity_margins.py,
+stay 1.25-4.1x below the bounds at N = 100, 4 000 and 16 000 (the default skin) (experiments/capacity_margins.py,
 docs/results/capacity/falling_pile_counts.json).  Where a run still goes beyond (overlaps deeper than eta for many
 disks at once, a forced packing), the overflow check and its redo with a larger list stay the safety net
 (:func:`sphere_md.neighbors.reallocate`, which keeps at least the capacities it had): a contact is never dropped,
