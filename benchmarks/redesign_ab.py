@@ -89,6 +89,28 @@ for line in sys.stdin:
 """
 
 
+def alternate(procs: dict, chunks: int | None = None) -> dict:
+    """The lockstep protocol: two children, each timing one chunk when told ("go" on stdin) and answering its
+    ms/step, told in turn ABBA for ``chunks`` pairs, or (None) until a child answers something else (its run
+    ended: that line is printed).  {label: [ms/step per chunk]}, both lists as long as the shorter."""
+    first, second = procs
+    times = {first: [], second: []}
+    k = 0
+    while chunks is None or k < chunks:
+        for label in ((first, second) if k % 2 == 0 else (second, first)):
+            procs[label].stdin.write("go\n")
+            procs[label].stdin.flush()
+            line = procs[label].stdout.readline().strip()
+            try:
+                times[label].append(float(line))
+            except ValueError:
+                print(label, line)
+                size = min(len(v) for v in times.values())
+                return {name: v[:size] for name, v in times.items()}
+        k += 1
+    return times
+
+
 def lockstep(old_tree: str, new_tree: str, n: int, steps: int, chunks: int, workload: str = "settled") -> dict:
     """Per-chunk ms/step of both trees, alternating old, new, new, old, ... (ABBA) for ``chunks`` pairs."""
     procs = {}
@@ -101,13 +123,8 @@ def lockstep(old_tree: str, new_tree: str, n: int, steps: int, chunks: int, work
                                         stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
     for proc in procs.values():
         assert proc.stdout.readline().strip() == "ready"
-    times = {"old": [], "new": []}
     try:
-        for k in range(chunks):
-            for label in (("old", "new") if k % 2 == 0 else ("new", "old")):
-                procs[label].stdin.write("go\n")
-                procs[label].stdin.flush()
-                times[label].append(float(procs[label].stdout.readline()))
+        times = alternate(procs, chunks)
     finally:
         for proc in procs.values():
             proc.stdin.close()

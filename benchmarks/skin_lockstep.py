@@ -16,6 +16,8 @@ import statistics
 import subprocess
 import sys
 
+from redesign_ab import alternate  # benchmarks/, the script's own folder
+
 HERE = os.path.dirname(os.path.abspath(__file__))
 CHILD = r'''
 import sys, time, math, os
@@ -59,22 +61,10 @@ def main():
     procs = {"a": _start(a, n, chunk), "b": _start(b, n, chunk)}
     for proc in procs.values():       # each child's first chunk (compilation) is not timed
         assert proc.stdout.readline().strip() == "ready"
-    times = {"a": [], "b": []}
-    finished, k = False, 0
-    while not finished:
-        for label in (("a", "b") if k % 2 == 0 else ("b", "a")):
-            procs[label].stdin.write("go\n")
-            procs[label].stdin.flush()
-            line = procs[label].stdout.readline().strip()
-            if line.startswith("builds") or not line:
-                finished = True
-                print(label, line)
-                continue
-            times[label].append(float(line))
-        k += 1
-    m = min(len(times["a"]), len(times["b"]))
-    ratios = [y / x for x, y in zip(times["a"][:m], times["b"][:m], strict=True)]
-    print(json.dumps(dict(a=a, b=b, a_mean=sum(times["a"][:m]) / m, b_mean=sum(times["b"][:m]) / m,
+    times = alternate(procs)            # until the runs end; redesign_ab.py's ABBA protocol
+    m = len(times["a"])
+    ratios = [y / x for x, y in zip(times["a"], times["b"], strict=True)]
+    print(json.dumps(dict(a=a, b=b, a_mean=sum(times["a"]) / m, b_mean=sum(times["b"]) / m,
                           median_ratio=statistics.median(ratios), a_ms=[round(x, 2) for x in times["a"]],
                           b_ms=[round(x, 2) for x in times["b"]])))
     for proc in procs.values():

@@ -30,12 +30,13 @@ jax.config.update("jax_enable_x64", True)
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 import xarray as xr  # noqa: E402
-from scipy import stats  # noqa: E402
 
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent.parent))
 
 from batch_files import cached_batch, publish  # noqa: E402  (experiments/, the script's own folder)
 
+from sphere_md.fd_reference import mean_interval  # noqa: E402
+from sphere_md.gradient_error import agreement, estimator_error  # noqa: E402
 from sphere_md.params import Params  # noqa: E402
 from sphere_md.run_config import RunConfig  # noqa: E402
 from sphere_md.sensitivity import ensemble_states  # noqa: E402
@@ -87,10 +88,9 @@ def main(argv=None) -> int:
               flush=True)
     grads = np.stack([d.gradient.values for d in replicas])
     exponents = np.stack([d.exponents.values for d in replicas]).mean(axis=0)
-    reference, ref_replicas = None, 0
+    reference = None
     if args.reference:
         with xr.open_dataset(args.reference) as ref:
-            ref_replicas = int(ref.attrs["replicas"])
             reference = {str(p): (float(v), float(s)) for p, v, s, h in zip(ref.param.values, ref.value.values,
                                                                            ref.stderr.values, ref.horizon.values,
                                                                            strict=True) if float(h) == args.horizon}
@@ -102,29 +102,21 @@ def main(argv=None) -> int:
              f"NILSS in all.  Lyapunov exponents (mean over replicas, per time unit): largest "
              f"{exponents.max():.3g}, the m-th {exponents[-1]:.3g}, {int(np.sum(exponents > 0))} of the {args.unstable} "
              "positive.", "",
-             "Verdict: *agrees* when the Welch 95 % interval of NILSS minus the reference holds 0 and the difference "
-             "is within 10 % of the reference, *disagrees* when the interval excludes 0, else *inconclusive*.", "",
+             "Verdict (sphere_md.gradient_error.agreement): *agrees* when the Welch 95 % interval of NILSS minus the "
+             "reference holds 0 and the difference is within 10 % of the reference, *disagrees* when the interval "
+             "excludes 0, else *inconclusive*.", "",
              "| param | NILSS mean | SE | 95 % CI | reference | its SE | difference, 95 % CI (Welch) | verdict |",
              "|---|---:|---:|---|---:|---:|---|---|"]
     for k, name in enumerate(PARAMS):
-        g = grads[:, k]
-        mean, se = float(g.mean()), float(g.std(ddof=1) / np.sqrt(g.size))
-        low, high = stats.t.interval(0.95, g.size - 1, loc=mean, scale=se)
+        mean, se, half = mean_interval(grads[:, k])
+        own = f"| {name} | {mean:.4g} | {se:.2g} | [{mean - half:.3g}, {mean + half:.3g}] |"
         if reference and name in reference:
             value, ref_se = reference[name]
-            combined = float(np.hypot(se, ref_se))
-            df = combined**4 / (se**4 / (g.size - 1) + ref_se**4 / (ref_replicas - 1))   # Welch-Satterthwaite
-            d_low, d_high = stats.t.interval(0.95, df, loc=mean - value, scale=combined)
-            if d_low > 0 or d_high < 0:
-                verdict = "disagrees"
-            elif abs(mean - value) <= 0.1 * abs(value):
-                verdict = "agrees"
-            else:
-                verdict = "inconclusive"
-            lines.append(f"| {name} | {mean:.4g} | {se:.2g} | [{low:.3g}, {high:.3g}] | {value:.4g} | {ref_se:.2g} | "
-                         f"{mean - value:.3g} [{d_low:.3g}, {d_high:.3g}] | {verdict} |")
+            error = estimator_error(grads[:, k], value, ref_se)
+            lines.append(f"{own} {value:.4g} | {ref_se:.2g} | {error['bias']:.3g} [{error['bias_ci_low']:.3g}, "
+                         f"{error['bias_ci_high']:.3g}] | {agreement(error, value)} |")
         else:
-            lines.append(f"| {name} | {mean:.4g} | {se:.2g} | [{low:.3g}, {high:.3g}] | – | – | – | – |")
+            lines.append(f"{own} – | – | – | – |")
     return publish("\n".join(lines) + "\n", args.results)
 
 

@@ -37,6 +37,18 @@ def time_averages(series: np.ndarray, times: np.ndarray, horizons, average_from:
     return np.stack(out, axis=-1)
 
 
+def replica_differences(plus, minus, h: float) -> np.ndarray:
+    """D_r = (J_r(p + h) - J_r(p - h)) / (2 h), one per replica (K,)."""
+    return (np.asarray(plus, np.float64) - np.asarray(minus, np.float64)) / (2.0 * h)
+
+
+def mean_interval(samples, level: float = 0.95) -> tuple[float, float, float]:
+    """(mean, standard error std / sqrt(K), half-width of the ``level`` Student-t interval) of ``samples`` (K,)."""
+    samples = np.asarray(samples, np.float64)
+    mean, stderr = float(samples.mean()), float(samples.std(ddof=1) / math.sqrt(samples.size))
+    return mean, stderr, float(stats.t.ppf(0.5 + level / 2, samples.size - 1)) * stderr
+
+
 def central_difference(plus: np.ndarray, minus: np.ndarray, h: float, level: float = 0.95) -> dict:
     """The ensemble-mean central difference of per-replica objectives ``plus``, ``minus`` (K,) at step ``h``.
 
@@ -45,13 +57,11 @@ def central_difference(plus: np.ndarray, minus: np.ndarray, h: float, level: flo
     derivative is indistinguishable from zero at these replicas) or "unresolved" (nonzero, but the stderr is above
     10 %), with replicas_needed, the replicas that would bring the stderr to 10 % at the same per-replica spread.
     """
-    each = (np.asarray(plus, np.float64) - np.asarray(minus, np.float64)) / (2.0 * h)
+    each = replica_differences(plus, minus, h)
     k = each.size
     if k < 2:
         raise ValueError(f"{k} replicas: a standard error needs at least 2")
-    value = float(each.mean())
-    stderr = float(each.std(ddof=1) / math.sqrt(k))
-    half = float(stats.t.ppf(0.5 + level / 2, k - 1)) * stderr
+    value, stderr, half = mean_interval(each, level)
     relative = stderr / abs(value) if value != 0 else math.inf
     if relative <= RESOLVED_SE_FRACTION:
         verdict = "resolved"
@@ -73,10 +83,8 @@ def step_difference(plus_by_h: dict, minus_by_h: dict, h: float, level: float = 
     if k == 0:
         return None
     previous = steps[k - 1]
-    diff = ((plus_by_h[h] - minus_by_h[h]) / (2.0 * h)
-            - (plus_by_h[previous] - minus_by_h[previous]) / (2.0 * previous))
-    mean, stderr = float(diff.mean()), float(diff.std(ddof=1) / math.sqrt(diff.size))
-    half = float(stats.t.ppf(0.5 + level / 2, diff.size - 1)) * stderr
+    mean, _, half = mean_interval(replica_differences(plus_by_h[h], minus_by_h[h], h)
+                                  - replica_differences(plus_by_h[previous], minus_by_h[previous], previous), level)
     return dict(h_prev=previous, mean=mean, ci_low=mean - half, ci_high=mean + half)
 
 
@@ -87,7 +95,7 @@ def choose_step(plus_by_h: dict, minus_by_h: dict, agree_z: float = 2.0) -> floa
     is the noisiest (its variance ~ 1 / h^2 past the chaos horizon), so a bias that shows against the next step
     can hide against it."""
     steps = sorted(plus_by_h)
-    estimates = {h: (plus_by_h[h] - minus_by_h[h]) / (2.0 * h) for h in steps}
+    estimates = {h: replica_differences(plus_by_h[h], minus_by_h[h], h) for h in steps}
     chosen = steps[0]
     for h in steps[1:]:
         for smaller in steps[:steps.index(h)]:

@@ -51,3 +51,12 @@ def estimator_error(per_replica, reference: float, reference_stderr: float, frac
 def best_window(errors: dict) -> float:
     """The key (window tau) of ``errors`` ({tau: estimator_error(...)}) with the least MSE."""
     return min(errors, key=lambda tau: errors[tau]["mse"])
+
+
+def agreement(error: dict, reference: float, fraction: float = 0.10) -> str:
+    """The verdict on one estimator against its reference (issue 23: within 2 combined SE and within 10 %):
+    "disagrees" when the interval of the bias excludes 0, "agrees" when it holds 0 and |bias| <= ``fraction`` of
+    |reference|, else "inconclusive" (no bias seen, but not shown to be small)."""
+    if error["bias_ci_low"] > 0 or error["bias_ci_high"] < 0:
+        return "disagrees"
+    return "agrees" if abs(error["bias"]) <= fraction * abs(float(reference)) else "inconclusive"

@@ -18,6 +18,7 @@ import xarray as xr
 
 from sphere_md import series as series_table
 from sphere_md._version import __version__
+from sphere_md.compile_cache import TIMING_ATTRS
 from sphere_md.params import LEAF_NAMES, Params
 from sphere_md.state import State, make_state
 
@@ -25,10 +26,17 @@ FORMAT_NAME = "sphere_md"
 SERIES_ATTRS = series_table.labels()      # {file variable: (units, long name)} of every recorded series
 
 
+_LIBRARIES = (("jax", "jax_version"), ("jaxlib", "jaxlib_version"), ("jax-md", "jax_md_version"))
+
+#: the attributes a run measures about itself (its status, wall and compile time, the libraries it ran on): a
+#: resumed run or sweep writes its own, never the file's
+MEASURED_ATTRS = ("status", "wall_time_s", "sphere_md_version", *(key for _, key in _LIBRARIES), *TIMING_ATTRS)
+
+
 def library_versions() -> dict:
     """Versions stored in every file: sphere_md, jax, jaxlib, jax-md (read without importing jax-md)."""
     out = {"sphere_md_version": __version__}
-    for dist, key in (("jax", "jax_version"), ("jaxlib", "jaxlib_version"), ("jax-md", "jax_md_version")):
+    for dist, key in _LIBRARIES:
         try:
             out[key] = metadata.version(dist)
         except metadata.PackageNotFoundError:

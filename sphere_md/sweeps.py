@@ -15,7 +15,6 @@ import xarray as xr
 from sphere_md import checkpoint as ckpt
 from sphere_md import series as series_table
 from sphere_md.backend import default_float
-from sphere_md.compile_cache import TIMING_ATTRS
 from sphere_md.ensembles import (
     _STATE_FIELDS,
     MEMBER_DIMS,
@@ -31,6 +30,7 @@ from sphere_md.initial import (
 from sphere_md.inputs import check_range
 from sphere_md.io import (
     FORMAT_NAME,
+    MEASURED_ATTRS,
     FileFormatError,
     attr_value,
     label_variables,
@@ -280,8 +280,7 @@ def resume_sweep(ds: xr.Dataset, *, callback=None, shard: bool = True, attrs: di
         if values.shape[:3] != grid_shape:
             raise FileFormatError(f"{where}: {var} has shape {values.shape}, its grid needs {grid_shape} first")
         previous[name] = values.reshape((n_members,) + values.shape[3:])
-    computed = ("status", "wall_time_s", "n_devices", "sphere_md_version", "jax_version", "jaxlib_version",
-                "jax_md_version", *TIMING_ATTRS)
+    computed = (*MEASURED_ATTRS, "n_devices")
     file_attrs = {k: v for k, v in a.items() if k not in computed and not ckpt.is_checkpoint_attr(k)}
     file_attrs.update(attrs or {})
     grid = dict(params=batched_params, radii=radii, ns=ns, replicas=replicas, steps=int(a["steps"]),

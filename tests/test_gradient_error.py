@@ -8,7 +8,7 @@ import math
 import numpy as np
 import pytest
 
-from sphere_md.gradient_error import best_window, estimator_error
+from sphere_md.gradient_error import agreement, best_window, estimator_error
 
 
 def test_bias_variance_and_mse_are_those_of_the_samples():
@@ -53,3 +53,16 @@ def test_the_best_window_trades_bias_against_variance():
     for tau, bias, sd in ((0.5, 0.5, 0.1), (2.0, 0.05, 0.5), (10.0, 0.0, 20.0)):
         errors[tau] = estimator_error(rng.normal(1.0 + bias, sd, 200), 1.0, 0.0)
     assert best_window(errors) == 2.0
+
+
+def test_the_verdict_against_a_reference_has_three_values():
+    rng = np.random.default_rng(3)
+    noise = rng.standard_normal(64)
+    noise = (noise - noise.mean()) / noise.std(ddof=1)          # mean 0, sample SD 1 exactly
+    close = estimator_error(1.02 + 0.05 * noise, reference=1.0, reference_stderr=0.01)
+    assert agreement(close, 1.0) == "agrees"                   # bias 0.02 inside its interval and under 10 %
+    biased = estimator_error(1.5 + 0.05 * noise, reference=1.0, reference_stderr=0.01)
+    assert agreement(biased, 1.0) == "disagrees"               # a bias of 0.5 with SE ~0.014
+    wide = estimator_error(1.3 + 2.0 * noise, reference=1.0, reference_stderr=0.01)
+    assert agreement(wide, 1.0) == "inconclusive"              # bias 0.3 with SE 0.25: not seen, not small
+    assert agreement(close, 1.0, fraction=0.01) == "inconclusive"

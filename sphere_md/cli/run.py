@@ -32,10 +32,11 @@ from sphere_md.cli.options import (
     run_attrs,
     surface_of_args,
 )
-from sphere_md.compile_cache import TIMING_ATTRS, compile_time
+from sphere_md.compile_cache import compile_time
 from sphere_md.initial import FORCED_AREA_FRACTION, MAX_AREA_FRACTION, random_state
 from sphere_md.integrators import available
 from sphere_md.io import (
+    MEASURED_ATTRS,
     FileFormatError,
     latitude_of_attrs,
     open_sphere_md,
@@ -196,8 +197,6 @@ RUN_RESUME_OPTIONS = ("radius", "n", "latitude", "band_width", "k_n", "gamma_n",
                       "gravity", "drive_amplitude", "drive_frequency", "flat", "surface", "integrator", "clamp_normal",
                       "contact_law", "ablation", "zero_momentum", "steps", "dt", "record_every", "seed", "speed",
                       "x64", "trajectory", "checkpoint_every", "pairs", "bidisperse")
-_NOT_CARRIED = ("status", "wall_time_s", "sphere_md_version", "jax_version", "jaxlib_version", "jax_md_version",
-                *TIMING_ATTRS)
 
 
 def _new_run(args):
@@ -309,7 +308,7 @@ def _resumed_run(args):
     if len(previous["time"]) - 1 != records_done(int(carry.step), int(a["record_every"])):
         raise FileFormatError(f"{where}: its series ({len(previous['time'])} records) do not match its checkpoint "
                               f"(step {int(carry.step)})")
-    attrs = {k: v for k, v in a.items() if not ckpt.is_checkpoint_attr(k) and k not in _NOT_CARRIED}
+    attrs = {k: v for k, v in a.items() if not ckpt.is_checkpoint_attr(k) and k not in MEASURED_ATTRS}
     run = dict(steps=int(a["steps"]), dt=float(a["dt"]), record_every=int(a["record_every"]), integrator=integrator,
                trajectory=bool(int(a["trajectory"])), chunk_steps=int(a["checkpoint_every"]),
                pairs=str(a.get("pairs", "all")))
