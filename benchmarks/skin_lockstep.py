@@ -1,6 +1,6 @@
 """Lockstep A/B of the neighbor list's skin and contact fraction, through `sphere_md.simulate`, ABBA per chunk.
 
-    python benchmarks/skin_lockstep.py SKIN_A,FRACTION_A SKIN_B,FRACTION_B N CHUNK
+    python benchmarks/skin_lockstep.py SKIN_A,FRACTION_A SKIN_B,FRACTION_B N CHUNK [--out FILE.json]
     WORKLOAD=settled STEPS=5000 python benchmarks/skin_lockstep.py 0.3,0.0833333 0.5,0.25 16000 250
 
 Two child processes run the same system (the falling pile of benchmarks/falling_pile.py, or with WORKLOAD=settled
@@ -10,8 +10,10 @@ shared machine's drifting load hits both alike.  Printed: both per-chunk ms/step
 median of the per-chunk ratios b / a.  Behind DEFAULT_SKIN and CONTACT_FRACTION (docs/results/performance.md,
 session 18).  Not a test.
 """
+import argparse
 import json
 import os
+import platform
 import statistics
 import subprocess
 import sys
@@ -56,17 +58,31 @@ def _start(variant: str, n: int, chunk: int) -> subprocess.Popen:
                             stdout=subprocess.PIPE, text=True, env=env)
 
 
-def main():
-    a, b, n, chunk = sys.argv[1], sys.argv[2], int(sys.argv[3]), int(sys.argv[4])
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("a", help="SKIN,CONTACT_FRACTION of the first child")
+    parser.add_argument("b", help="SKIN,CONTACT_FRACTION of the second")
+    parser.add_argument("n", type=int)
+    parser.add_argument("chunk", type=int)
+    parser.add_argument("--out", help="a json file the result is appended to (one row per comparison)")
+    args = parser.parse_args(argv)
+    a, b, n, chunk = args.a, args.b, args.n, args.chunk
     procs = {"a": _start(a, n, chunk), "b": _start(b, n, chunk)}
     for proc in procs.values():       # each child's first chunk (compilation) is not timed
         assert proc.stdout.readline().strip() == "ready"
     times = alternate(procs)            # until the runs end; redesign_ab.py's ABBA protocol
     m = len(times["a"])
     ratios = [y / x for x, y in zip(times["a"], times["b"], strict=True)]
-    print(json.dumps(dict(a=a, b=b, a_mean=sum(times["a"]) / m, b_mean=sum(times["b"]) / m,
-                          median_ratio=statistics.median(ratios), a_ms=[round(x, 2) for x in times["a"]],
-                          b_ms=[round(x, 2) for x in times["b"]])))
+    row = dict(a=a, b=b, n=n, chunk=chunk, workload=os.environ.get("WORKLOAD", "falling"),
+               steps=int(os.environ.get("STEPS", 8500)), machine=platform.processor() or platform.machine(),
+               a_mean=sum(times["a"]) / m, b_mean=sum(times["b"]) / m, median_ratio=statistics.median(ratios),
+               a_ms=[round(x, 4) for x in times["a"]], b_ms=[round(x, 4) for x in times["b"]])
+    print(json.dumps(row))
+    if args.out:
+        rows = json.load(open(args.out)) if os.path.exists(args.out) else []
+        with open(args.out + ".tmp", "w") as handle:
+            json.dump(rows + [row], handle, indent=1)
+        os.replace(args.out + ".tmp", args.out)
     for proc in procs.values():
         try:
             proc.stdin.write("go\n" * 3)

@@ -8,8 +8,8 @@ _CELL_SAFETY = 1.0 + 1e-3
 
 
 # The list's default Verlet skin [d]: rebuilds every ~skin / (4 v dt) steps against (1 + skin)^2 more pairs.  0.5
-# with the contact skin 1/4 of it ran at 0.80-0.91 of the step time of 0.3 with 1/12, from N = 100 to 64 000,
-# falling or settled (docs/results/performance.md, session 18).
+# with the contact skin 1/4 of it ran at 0.80-0.88 of the step time of 0.3 with 1/12 for N = 4 000 to 64 000,
+# falling or settled, and the same at N = 100 (benchmarks/skin_lockstep.json, docs/results/performance.md).
 DEFAULT_SKIN = 0.5
 
 
