@@ -32,6 +32,7 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import os
+import time
 
 OFF = ("off", "none", "0", "")
 ENVIRONMENT = "SPHERE_MD_CACHE_DIR"
@@ -113,27 +114,44 @@ _COMPILE_EVENTS = ("/jax/core/compile/jaxpr_trace_duration", "/jax/core/compile/
 class CompileTally:
     """What a block of code spent on compilation, from JAX's own events (:func:`compile_time`).
 
-    seconds       tracing + lowering to MLIR + XLA compilation (a cache load counts its load time) [s]
+    seconds       wall time during which the process was compiling [s]: the union of the events' intervals
+                  (tracing, lowering to MLIR, XLA's compilation or a cache load), so a program compiled on another
+                  thread while this one traces or runs (sphere_md.driver.CompileAhead) is not counted twice
+    busy_seconds  the events' durations summed over threads [s] (at least ``seconds``)
     backend_runs  backend compilations JAX ran (a persistent-cache hit is one too: it loads instead)
     loaded        programs loaded from the persistent cache
     programs      programs XLA compiled: backend_runs - loaded
     """
 
-    seconds: float = 0.0
+    intervals: list = dataclasses.field(default_factory=list)
     backend_runs: int = 0
     loaded: int = 0
+
+    @property
+    def seconds(self) -> float:
+        total, reach = 0.0, float("-inf")
+        for start, end in sorted(self.intervals):
+            if end > reach:
+                total += end - max(start, reach)
+                reach = end
+        return total
+
+    @property
+    def busy_seconds(self) -> float:
+        return sum(end - start for start, end in self.intervals)
 
     @property
     def programs(self) -> int:
         return self.backend_runs - self.loaded
 
     def as_attrs(self, wall: float | None = None) -> dict:
-        """File attributes: compile_time_s, programs_compiled, programs_loaded, and with ``wall`` (the block's
-        wall time) stepping_time_s = wall - compile time (the rest: running the programs, I/O)."""
-        attrs = {"compile_time_s": round(self.seconds, 2), "programs_compiled": self.programs,
+        """File attributes: compile_time_s (:attr:`seconds`), programs_compiled, programs_loaded, and with ``wall``
+        (the block's wall time) stepping_time_s = wall - compile time (the rest: running the programs, I/O)."""
+        seconds = self.seconds
+        attrs = {"compile_time_s": round(seconds, 2), "programs_compiled": self.programs,
                  "programs_loaded": self.loaded}
         if wall is not None:
-            attrs["stepping_time_s"] = round(max(wall - self.seconds, 0.0), 2)
+            attrs["stepping_time_s"] = round(max(wall - seconds, 0.0), 2)
         return attrs
 
 
@@ -147,7 +165,8 @@ def compile_time():
 
     def on_duration(name, seconds, **_):
         if name in _COMPILE_EVENTS:
-            tally.seconds += seconds
+            end = time.perf_counter()
+            tally.intervals.append((end - seconds, end))
             tally.backend_runs += name == _COMPILE_EVENTS[2]
 
     def on_event(name, **_):

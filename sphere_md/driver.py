@@ -11,12 +11,40 @@ caller; the order of chunks, redos, stops and callbacks is this module's.
 
 from __future__ import annotations
 
+import threading
 from collections.abc import Callable
 from typing import Any
 
 import numpy as np
 
 from sphere_md.run_config import RunConfig
+
+
+class CompileAhead:
+    """``jitted.lower(*args, **kwargs).compile()`` on a thread of its own, started at once.
+
+    A run's chunk program is its largest (scan_records: ~3.5 s of XLA's time for the default run, against ~1 s each
+    for the start and the list's build): compiled from the shapes its carry will have (``jax.eval_shape`` of the
+    start) while this thread compiles and runs the start, it is ready sooner (XLA compiles without the GIL, on the
+    second core).  JAX keeps the executable with the traced function, so the call with arrays of those shapes that
+    follows :meth:`join` compiles nothing.  :meth:`join` before that call (two compilations of one program at once
+    would both run); an error on the thread is dropped there (the call then compiles, and raises, as it would have).
+    """
+
+    def __init__(self, jitted, *args, **kwargs):
+        self._thread = threading.Thread(target=self._compile, args=(jitted, args, kwargs), daemon=True,
+                                        name="sphere_md-compile-ahead")
+        self._thread.start()
+
+    @staticmethod
+    def _compile(jitted, args, kwargs):
+        try:
+            jitted.lower(*args, **kwargs).compile()
+        except Exception:      # noqa: BLE001  (the call that follows redoes it and raises if it must)
+            pass
+
+    def join(self) -> None:
+        self._thread.join()
 
 
 def overflowed(carry) -> bool:

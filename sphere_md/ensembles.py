@@ -36,7 +36,7 @@ import numpy as np
 
 from sphere_md import capacities
 from sphere_md.backend import default_float
-from sphere_md.driver import run_chunks
+from sphere_md.driver import CompileAhead, run_chunks
 from sphere_md.integrators import get_integrator
 from sphere_md.member_states import (  # noqa: F401  (the grid's members, re-exported)
     _STATE_FIELDS,
@@ -250,6 +250,12 @@ def simulate_members(params: Params, states: State | None, *, steps: int = 10000
     def place(tree):
         return tree if sharding is None else _to_devices(jax.device_get(tree), sharding)
 
+    chunk = config.chunk_records
+    options = dict(integrator=integrator, n_records=chunk, record_every=config.record_every, trajectory=trajectory,
+                   guards=config.guards)
+    # traced: every run length shares one program; the last record closes at the last step (sphere_md.records)
+    stop_step = jnp.asarray(np.asarray(config.steps, jax.dtypes.canonicalize_dtype(np.int64)))
+    ahead = None
     if carry is None:
         dev_states = _to_devices(_pad_members(states, n_padded), sharding)
         nbrs = None
@@ -257,6 +263,10 @@ def simulate_members(params: Params, states: State | None, *, steps: int = 10000
             # sized for the densest pile any member can reach (sphere_md.capacities): the sweep compiles once
             nbrs = place(capacities.allocate(_embedded_members(dev_states, dev_params), dev_states, dev_params,
                                              config.skin))
+        if sharding is None and config.n_records > 0:
+            # (sharded members would be lowered for other shardings than the shapes say: no compile ahead there)
+            start_shape = _start_members.eval_shape(dev_states, dev_params, integrator, t0_arr, nbrs, trajectory)[0]
+            ahead = CompileAhead(advance_members, start_shape, dev_params, dt_arr, t0_arr, stop_step, **options)
         dev_carry, first = _start_members(dev_states, dev_params, integrator, t0_arr, nbrs, trajectory)
         first = _to_host(first, n_members)
         series = {k: [np.asarray(first[k])[:, None]] for k in series_names}
@@ -266,7 +276,6 @@ def simulate_members(params: Params, states: State | None, *, steps: int = 10000
         dev_carry = place(attach_neighbors(dev_carry, dev_params, integrator, mode, config.skin, batched=True))
         series = {k: [np.asarray(previous[k])] for k in series_names}
         series["time"] = [np.asarray(previous["time"], np.float64)]
-    chunk = config.chunk_records
     done = dict(records=sum(len(t) for t in series["time"]) - 1)
 
     def fault_table(c):
@@ -281,10 +290,6 @@ def simulate_members(params: Params, states: State | None, *, steps: int = 10000
         host_carry = _to_host(without_neighbors(c), n_members) if with_carry else None
         return MembersResult(joined, final, host_carry, fault, int(all_steps[done["records"]]), n_devices)
 
-    options = dict(integrator=integrator, n_records=chunk, record_every=config.record_every, trajectory=trajectory,
-                   guards=config.guards)
-    # traced: every run length shares one program; the last record closes at the last step (sphere_md.records)
-    stop_step = jnp.asarray(np.asarray(config.steps, jax.dtypes.canonicalize_dtype(np.int64)))
 
     def keep(_, c, recorded, first_record):
         recorded = _to_host(recorded, n_members)
@@ -299,6 +304,8 @@ def simulate_members(params: Params, states: State | None, *, steps: int = 10000
         if callback is not None:
             callback(result(c, True))
 
+    if ahead is not None:
+        ahead.join()
     # an overflow redoes the chunk, every member, from its start with a larger shared list
     dev_carry, _ = run_chunks(
         config, dev_carry, done["records"],

@@ -36,7 +36,7 @@ import numpy as np
 
 from sphere_md import capacities, records
 from sphere_md import neighbors as nl
-from sphere_md.driver import overflowed, run_chunks, until_fits  # noqa: F401  (re-exported)
+from sphere_md.driver import CompileAhead, overflowed, run_chunks, until_fits  # noqa: F401  (re-exported)
 from sphere_md.integrators import get_integrator
 from sphere_md.integrators.base import positions_of
 from sphere_md.params import Params
@@ -252,12 +252,24 @@ def simulate(params: Params, state: State, *, steps: int = 10000, dt: float = 1e
     options = dict(steps=config.steps, dt=config.dt, record_every=record_every, integrator=integrator.name, t0=t0,
                    pairs=mode)
     stats = dict(redone_chunks=0, builds=0)
+    dt_arr, t0_arr = jnp.asarray(config.dt, dtype), jnp.asarray(t0, dtype)
+    # traced, so that every run length shares one program; the last record closes at this step (sphere_md.records)
+    stop_step = jnp.asarray(config.steps)
+    all_steps = config.record_steps
+    chunk = config.chunk_records
+    outcome = dict(status="complete", fault=None)
+    chunk_options = dict(integrator=integrator, n_records=chunk, record_every=record_every,
+                         trajectory=config.trajectory, guards=config.guards, stop_step=stop_step)
+    ahead = None
     if carry is None:
         nbrs = None
         if mode == "neighbor":
             pos, _ = _embedded_jit(state, params)
             # sized for the pile the run can reach (sphere_md.capacities), so that the run loop compiles once
             nbrs = capacities.allocate(pos, state, params, config.skin)
+        if config.n_records > 0:
+            start_shape = _start_jit.eval_shape(state, params, integrator, t0, nbrs, config.trajectory)[0]
+            ahead = CompileAhead(advance_program(), start_shape, params, dt_arr, t0_arr, **chunk_options)
         carry, first = _start_jit(state, params, integrator, t0, nbrs, config.trajectory)
         first = jax.device_get(first)
         series = {k: [np.asarray(v)[None]] for k, v in first.items()}
@@ -265,17 +277,9 @@ def simulate(params: Params, state: State, *, steps: int = 10000, dt: float = 1e
     else:
         series = {k: [np.asarray(v)] for k, v in previous.items()}
         carry = attach_neighbors(carry, params, integrator, mode, config.skin)
-    dt_arr, t0_arr = jnp.asarray(config.dt, dtype), jnp.asarray(t0, dtype)
-    # traced, so that every run length shares one program; the last record closes at this step (sphere_md.records)
-    stop_step = jnp.asarray(config.steps)
-    all_steps = config.record_steps
-    chunk = config.chunk_records
-    outcome = dict(status="complete", fault=None)
 
     def advance_chunk(start):
-        return advance(start, params, dt_arr, t0_arr, integrator=integrator, n_records=chunk,
-                       record_every=record_every, trajectory=config.trajectory, guards=config.guards,
-                       stop_step=stop_step)
+        return advance(start, params, dt_arr, t0_arr, **chunk_options)
 
     def keep(before, carry, recorded, first_record):
         recorded = jax.device_get(recorded)
@@ -298,6 +302,8 @@ def simulate(params: Params, state: State, *, steps: int = 10000, dt: float = 1e
         if callback is not None:
             callback(_result(series, carry, params, given_params, integrator, "running", options, None, stats))
 
+    if ahead is not None:
+        ahead.join()
     carry, stats["redone_chunks"] = run_chunks(
         config, carry, records.records_done(int(carry.step), record_every), advance_chunk,
         lambda start, out: regrow_neighbors(start, out[0], params, integrator), keep, checkpoint)

@@ -8,6 +8,8 @@ import os
 import subprocess
 import sys
 
+import pytest
+
 from sphere_md import compile_cache
 from sphere_md.compile_cache import compile_time
 
@@ -91,3 +93,9 @@ def test_the_folder_is_chosen_from_the_environment(tmp_path):
     assert compile_cache.chosen_folder({}) == os.path.join(os.path.expanduser("~"), ".cache", "sphere_md", "jax", tag)
     assert compile_cache.chosen_folder({"XDG_CACHE_HOME": str(tmp_path)}) == str(tmp_path / "sphere_md" / "jax" / tag)
     assert tag == compile_cache.machine_tag() and len(tag.split("-")[-1]) == 10
+
+
+def test_compile_seconds_are_the_union_of_the_events_intervals():
+    tally = compile_cache.CompileTally(intervals=[(1.0, 3.0), (0.0, 2.0), (5.0, 6.0), (5.2, 5.5)])
+    assert tally.seconds == pytest.approx(4.0) and tally.busy_seconds == pytest.approx(5.3)
+    assert tally.as_attrs(10.0)["stepping_time_s"] == pytest.approx(6.0)

@@ -41,7 +41,7 @@ LAYERS = [
     # 9 the studies behind sphere-md reproduce
     {"studies", "studies.statistics", "studies.plan", "studies.judge", "studies.claims", "studies.specs",
      "studies.mechanism_verdict", "studies.collision", "studies.mechanism", "studies.checks",
-     "studies.ablation_checks", "studies.runner", "studies.evaluate", "studies.report", "studies.reproduce"},
+     "studies.ablation_checks", "studies.pool", "studies.runner", "studies.evaluate", "studies.report", "studies.reproduce"},
     # 10 the command line and the package's front door
     {"cli", "cli.options", "cli.interrupts", "cli.info", "cli.run", "cli.sweep", "cli.sensitivity", "cli.export",
      "cli.reproduce",

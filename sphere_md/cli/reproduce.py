@@ -36,6 +36,10 @@ def add_parser(sub):
                         "T = 200; tiny-mechanism: its test-size form); overrides --quick")
     p.add_argument("--report", metavar="DIR", default=None,
                    help="only re-render DIR/REPORT.md and DIR/metrics.json from the tables and checks in DIR")
+    p.add_argument("--jobs", type=int, default=None, metavar="N",
+                   help="worker processes for the studies' parts and the checks (default: the cores this process "
+                        "may use, at most 4; 1 runs everything in this process; the mechanism grids run one part "
+                        "at a time in its own process); the files written do not depend on it")
     p.add_argument("--no-progress", dest="progress", action="store_false", help="no progress messages")
     p.set_defaults(func=reproduce_command)
     return p
@@ -57,6 +61,7 @@ def reproduce_command(args) -> int:
     if not os.path.isdir(parent):
         raise InputError(f"--out {args.out!r}: its parent folder {parent!r} does not exist")
     grid = args.grid or ("quick" if args.quick else "standard")
-    importlib.import_module("sphere_md.studies.reproduce").reproduce(args.out, grid, progress=args.progress)
+    importlib.import_module("sphere_md.studies.reproduce").reproduce(args.out, grid, progress=args.progress,
+                                                                    jobs=args.jobs)
     print(f"wrote {os.path.join(args.out, 'REPORT.md')} and the figures and data beside it")
     return 0

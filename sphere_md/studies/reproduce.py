@@ -20,39 +20,58 @@ from sphere_md import plots
 from sphere_md._version import __version__
 from sphere_md.compile_cache import compile_time
 from sphere_md.io import write_netcdf
-from sphere_md.studies import ablation_checks, checks, plan, runner, specs
+from sphere_md.studies import ablation_checks, checks, plan, pool, runner, specs
 from sphere_md.studies.collision import collision_table
 from sphere_md.studies.mechanism import collision_data
 from sphere_md.studies.report import report_from_dir
+from sphere_md.validation import InputError
+
+_log = runner.log
 
 
-def _log(progress, message):
-    if progress:
-        print(f"[reproduce {time.strftime('%H:%M:%S')}] {message}", flush=True)
-
-
-def _checks(grid, out_dir, progress) -> None:
-    """The paper's checks and the Fig. 4 collision, each written once (they take seconds to a minute)."""
-
+def _check_builders(grid) -> dict:
+    """The paper's checks and the Fig. 4 collision by file name (each takes seconds to a minute)."""
     tiny = grid.name == "tiny"
-    jobs = {
+    return {
         "check_fall.nc": lambda: checks.check_fall(duration=max(grid.check_duration, 1.0) * (1 if tiny else 3)),
         "check_head_on.nc": lambda: checks.check_head_on(meetings=1 if tiny else 2),
         "check_flat.nc": lambda: checks.check_flat(n=grid.n_fixed, duration=grid.check_duration, dt=grid.dt),
         "fig4_collision.nc": lambda: collision_table(dts=(1e-3, 5e-4) if tiny else (1e-4, 5e-5)),
     }
-    signature = json.dumps({"grid": grid.signature(), "version": __version__}, sort_keys=True)
-    for name, job in jobs.items():
+
+
+def _check_signature(grid) -> str:
+    return json.dumps({"grid": grid.signature(), "version": __version__}, sort_keys=True)
+
+
+def pending_checks(grid, out_dir) -> list:
+    """The names of the checks whose file is missing or from another grid or version."""
+    signature = _check_signature(grid)
+    out = []
+    for name in _check_builders(grid):
         path = os.path.join(out_dir, name)
         if os.path.exists(path):
             with xr.open_dataset(path) as ds:
                 if ds.attrs.get("reproduce_signature") == signature:
                     continue
-        _log(progress, f"check {name}")
-        ds = job()
-        ds.attrs["reproduce_signature"] = signature
-        ds.attrs.setdefault("format", "sphere_md")
-        write_netcdf(ds, path)
+        out.append(name)
+    return out
+
+
+def run_check(name: str, grid_name: str, out_dir: str, progress: bool = False) -> None:
+    """Compute one check of the grid and write it into ``out_dir`` (a job of :mod:`sphere_md.studies.pool`)."""
+    grid = plan.GRIDS[grid_name]
+    _log(progress, f"check {name}")
+    ds = _check_builders(grid)[name]()
+    ds.attrs["reproduce_signature"] = _check_signature(grid)
+    ds.attrs.setdefault("format", "sphere_md")
+    write_netcdf(ds, os.path.join(out_dir, name))
+
+
+def _checks(grid, out_dir, progress) -> None:
+    """The checks still to compute, in this process."""
+    for name in pending_checks(grid, out_dir):
+        run_check(name, grid.name, out_dir, progress)
 
 
 def _model_checks(grid, out_dir, progress) -> None:
@@ -153,32 +172,63 @@ def figures(out_dir, tables, grid, progress, raw_dir=None) -> None:
     plots.figure_mechanism(collision_data(), os.path.join(out_dir, "fig4_mechanism.png"))
 
 
-def reproduce(out_dir, grid_name: str = "quick", progress: bool = True) -> str:
-    """Run (or continue) every study of the grid into ``out_dir``, then judge it; return REPORT.md's text."""
+def reproduce(out_dir, grid_name: str = "quick", progress: bool = True, jobs: int | None = None) -> str:
+    """Run (or continue) every study of the grid into ``out_dir``, then judge it; return REPORT.md's text.
+
+    ``jobs``: worker processes for the studies' parts and the checks (:mod:`sphere_md.studies.pool`; default
+    :func:`sphere_md.studies.pool.default_jobs`, 1 runs everything in this process).  The mechanism grids run
+    each part in a process of its own, one at a time, whatever ``jobs`` says."""
     grid = plan.GRIDS[grid_name]
+    jobs = pool.default_jobs() if jobs is None else int(jobs)
+    if jobs < 1:
+        raise InputError(f"--jobs {jobs} is not allowed: give at least 1 (worker processes)")
     os.makedirs(out_dir, exist_ok=True)
     started = time.perf_counter()
     with compile_time() as compiled:
-        text, tables = _reproduce(out_dir, grid, progress)
+        text, tables = _reproduce(out_dir, grid, progress, jobs)
     parts = runner.study_timing(tables.values())
     _log(progress, f"done in {time.perf_counter() - started:.0f} s: {os.path.join(out_dir, 'REPORT.md')}; this "
                    f"process compiled {compiled.programs} programs in {compiled.seconds:.0f} s (loaded "
                    f"{compiled.loaded} from the cache)" + (
-                       f"; the studies' parts (child processes included): {parts['compile_time_s']:.0f} s compiling "
-                       f"{parts['programs_compiled']} programs, {parts['stepping_time_s']:.0f} s stepping"
+                       f"; the studies' parts (workers and child processes included): {parts['compile_time_s']:.0f} "
+                       f"s compiling {parts['programs_compiled']} programs, {parts['stepping_time_s']:.0f} s stepping"
                        if parts else ""))
     return text
 
 
-def _reproduce(out_dir, grid, progress):
+def _parallel_jobs(grid, all_studies, out_dir, progress) -> list:
+    """The pool's jobs: every part still to run, then every check still to compute."""
+    out = []
+    for study in all_studies:
+        for part, path, sig, message in runner.pending_parts(grid, study, out_dir):
+            out.append(pool.Job(runner.run_part_job, (part.to_dict(), path, sig, message if progress else ""),
+                                pool.part_cost(part), pool.part_shape_key(part)))
+    for name in pending_checks(grid, out_dir):
+        out.append(pool.Job(run_check, (name, grid.name, out_dir, progress), CHECK_COST, ("check", name)))
+    return out
+
+
+#: a check's cost in pool.part_cost's unit (member particle-steps): each takes ~3-6 s of the quick grid
+CHECK_COST = 1.5e7
+
+
+def _reproduce(out_dir, grid, progress, jobs=1):
     """(REPORT.md's text, the study tables by name: their attributes carry each study's timing)."""
     tables = {}
     all_studies = specs.studies(grid)
+    isolate = bool(grid.variant_replicas)
+    if jobs > 1 and not isolate:
+        work = _parallel_jobs(grid, all_studies, out_dir, progress)
+        if work:
+            _log(progress, f"{len(work)} jobs on {min(jobs, len(work))} worker processes")
+            usage = []
+            pool.run(work, jobs, usage)
+            _log(progress, f"the jobs ran in {usage[0].line()}")
     for k, study in enumerate(all_studies):
         _log(progress, f"study {k + 1}/{len(all_studies)}: {study.name}")
         tables[study.name] = runner.run_study(grid, study, out_dir, log=lambda m: _log(progress, m),
-                                              isolate=bool(grid.variant_replicas))
-        if grid.variant_replicas and k == 0:
+                                              isolate=isolate)
+        if isolate and k == 0:
             _model_checks(grid, out_dir, progress)     # cheap, and the switch-on needs only this first sweep
     _checks(grid, out_dir, progress)
     figures(out_dir, tables, grid, progress)

@@ -103,6 +103,51 @@ def _run_part_subprocess(part: specs.Part, path: str, sig: str) -> xr.Dataset:
     return open_sphere_md(path)
 
 
+def log(progress: bool, message: str) -> None:
+    """A reproduction's progress line (its workers' too), stamped with the time."""
+    if progress:
+        print(f"[reproduce {time.strftime('%H:%M:%S')}] {message}", flush=True)
+
+
+def part_message(study: specs.Study, k: int, part: specs.Part) -> str:
+    return (f"{study.name} part {k + 1}/{len(study.parts)}: R {list(part.radii)} N {list(part.ns)} x "
+            f"{part.replicas}, {part.steps} steps of {part.dt:g}" + (" (float64)" if part.x64 else ""))
+
+
+def run_part_job(part_spec: dict, path: str, sig: str, message: str = "") -> None:
+    """One part as a worker's job (:mod:`sphere_md.studies.pool`): float64 parts in their own process, the others
+    here, continuing the checkpoint at ``path`` if there is one; ``message`` is logged as it starts."""
+    part = specs.Part.from_dict(part_spec)
+    log(bool(message), message)
+    os.makedirs(os.path.dirname(path), exist_ok=True)
+    if part.x64:
+        _run_part_subprocess(part, path, sig)
+        return
+    existing = _check_signature(path, sig)
+    if existing is not None and _finished(existing):
+        return
+    run_part(part, path, sig, resume=existing)
+
+
+def pending_parts(grid, study: specs.Study, out_dir: str) -> list:
+    """(part, raw path, part signature, progress message) of each part of ``study`` still to run (none when its
+    table is complete); a file of another grid, model or version is refused (InputError) as in :func:`run_study`."""
+    sig = signature(grid, study)
+    table_path = os.path.join(out_dir, f"table_{study.name}.nc")
+    if os.path.exists(table_path) and not _stale_table(table_path, sig):
+        table = _check_signature(table_path, sig)
+        if table is not None and table.attrs.get("status") == "complete":
+            return []
+    out = []
+    for k, part in enumerate(study.parts):
+        path = os.path.join(out_dir, "raw", f"{study.name}__{k}.nc")
+        part_sig = signature(grid, study, part)
+        existing = _check_signature(path, part_sig)
+        if existing is None or not _finished(existing):
+            out.append((part, path, part_sig, part_message(study, k, part)))
+    return out
+
+
 def study_timing(parts) -> dict:
     """The compile and stepping time of a study's parts, summed over those whose files measured them (each part
     in the process that ran it: :meth:`sphere_md.compile_cache.CompileTally.as_attrs`); {} when none did."""
@@ -133,7 +178,7 @@ def run_study(grid, study: specs.Study, out_dir: str, log=None, isolate: bool = 
     raw_dir = os.path.join(out_dir, "raw")
     os.makedirs(raw_dir, exist_ok=True)
     started = time.perf_counter()
-    parts = []
+    parts, ran = [], False
     for k, part in enumerate(study.parts):
         path = os.path.join(raw_dir, f"{study.name}__{k}.nc")
         part_sig = signature(grid, study, part)
@@ -142,14 +187,17 @@ def run_study(grid, study: specs.Study, out_dir: str, log=None, isolate: bool = 
             parts.append(existing)
             continue
         if log:
-            log(f"{study.name} part {k + 1}/{len(study.parts)}: R {list(part.radii)} N {list(part.ns)} x "
-                f"{part.replicas}, {part.steps} steps of {part.dt:g}" + (" (float64)" if part.x64 else ""))
+            log(part_message(study, k, part))
+        ran = True
         if part.x64 or isolate:
             parts.append(_run_part_subprocess(part, path, part_sig))
         else:
             parts.append(run_part(part, path, part_sig, resume=existing))
     wall = time.perf_counter() - started
     timing = study_timing(parts)
+    if not ran and timing:
+        # every part ran before (a worker of sphere_md.studies.pool, or an earlier process): their own time
+        wall = timing["compile_time_s"] + timing["stepping_time_s"]
     if log and timing:
         log(f"{study.name}: {wall:.0f} s, of which {timing['compile_time_s']:.0f} s compiling "
             f"{timing['programs_compiled']} programs ({timing['programs_loaded']} loaded from the cache), "

@@ -1,0 +1,60 @@
+"""sphere_md.studies.pool: same-shape jobs form one group, the costliest group first; a part run by a worker
+process writes the same numbers as the part run in this process."""
+
+from __future__ import annotations
+
+import os
+
+import numpy as np
+import pytest
+import xarray as xr
+
+from sphere_md.studies import pool, runner, specs
+
+
+def _job(cost, key):
+    return pool.Job(os.getpid, (), cost, key)
+
+
+def test_groups_keep_a_key_together_costliest_first():
+    jobs = [_job(5e7, "a"), _job(1e7, "b"), _job(5e7, "a"), _job(4e7, "c"), _job(3e7, "d"), _job(1e7, "b")]
+    assert pool.groups(jobs) == [[0, 2], [3], [4], [1, 5]]
+
+
+def test_the_shape_key_ignores_traced_leaves_and_sees_static_choices():
+    base = specs.Part((("ablation", "none"),), (5.0, 10.0), (100,), 4, 1000, 2e-3, 100)
+    same = specs.Part((("ablation", "none"), ("gamma_n", 12.5), ("gravity", 0.0)), (7.0, 9.0), (100,), 4, 3000,
+                      2e-3, 100, band_width=7.85)
+    other = specs.Part((("ablation", "no-connection"),), (5.0, 10.0), (100,), 4, 1000, 2e-3, 100)
+    fewer = specs.Part((("ablation", "none"),), (5.0,), (100,), 4, 1000, 2e-3, 100)
+    assert pool.part_shape_key(base) == pool.part_shape_key(same)
+    assert pool.part_shape_key(base) != pool.part_shape_key(other)
+    assert pool.part_shape_key(base) != pool.part_shape_key(fewer)
+    assert pool.part_cost(base) == 8 * 100 * 1000
+
+
+def test_one_worker_runs_in_this_process_and_a_group_in_one_other():
+    jobs = [_job(1.0, "a"), _job(2.0, "b"), _job(1.0, "a")]
+    usage = []
+    assert pool.run(jobs, 1, usage) == [os.getpid()] * 3
+    assert len(usage[0].busy) == 1
+    pids = pool.run(jobs, 2, usage)
+    assert os.getpid() not in pids and pids[0] == pids[2]
+    assert len(usage[1].busy) == len(set(pids)) and usage[1].span >= max(usage[1].busy)
+
+
+def test_a_part_run_by_a_worker_equals_the_part_run_here(tmp_path):
+    part = specs.Part((("ablation", "none"),), (5.0,), (8,), 2, 60, 2e-3, 20)
+    here, there = str(tmp_path / "here.nc"), str(tmp_path / "there.nc")
+    pool.run([pool.Job(runner.run_part_job, (part.to_dict(), here, "sig"), 1.0, "a")], 1)
+    pool.run([pool.Job(runner.run_part_job, (part.to_dict(), there, "sig"), 1.0, "a"),
+              pool.Job(os.getpid, (), 1.0, "b")], 2)
+    with xr.open_dataset(here) as a, xr.open_dataset(there) as b:
+        assert a.attrs["status"] == b.attrs["status"] == "complete"
+        for name in ("kinetic_energy", "theta", "phi", "v_theta", "v_phi", "dissipated_energy"):
+            np.testing.assert_array_equal(a[name].values, b[name].values)
+
+
+def test_an_error_in_a_worker_reaches_the_caller():
+    with pytest.raises(FileNotFoundError):
+        pool.run([pool.Job(os.stat, ("/nonexistent/file",), 1.0, "a"), _job(1.0, "b")], 2)
