@@ -1,11 +1,13 @@
 """The default `sphere-md run` (N = 100, R = 10, 10 000 steps), cold and warm, against LAMMPS on the flat analogue.
 
-    python benchmarks/default_run.py [--out benchmarks/default_run.json] [--no-lammps]
+    python benchmarks/default_run.py [--out benchmarks/default_run.json] [--no-lammps] [--rounds 3]
 
 Issue 21, item 5 (c): what a user pays for the first and for the next run.
 * cold: a new process with an empty compilation-cache folder (SPHERE_MD_CACHE_DIR), so every program compiles;
 * warm: the same command again, every program loaded from that cache;
-each the whole process's wall time (start-up, import, placement, compile or load, stepping, the file), with the
+each the whole process's wall time (start-up, import, placement, compile or load, stepping, the file; the median
+of ``--rounds`` cold + warm pairs, each pair with its own new folder, the byte code written beforehand as a user's
+first process writes it), with the
 number of XLA programs from JAX's own log (JAX_LOG_COMPILES=1: "Finished XLA compilation of <name>", logged for
 a program loaded from the persistent cache too) and
 those of the run loop (scan_records / advance).  LAMMPS gran/hooke runs the same 100 disks on the strip of the
@@ -33,8 +35,21 @@ RADIUS, N, STEPS, LATITUDE_DEG = 10.0, 100, 10000, 45.0
 RUN_LOOP = ("scan_records", "advance")
 
 
+def _env(**extra) -> dict:
+    env = dict(os.environ, JAX_PLATFORMS="cpu", **extra)
+    # as the Makefile does: this VM sets PYTHONDONTWRITEBYTECODE=1, under which every process would compile the
+    # ~1 900 modules it imports again (a user's Python keeps their byte code)
+    env.pop("PYTHONDONTWRITEBYTECODE", None)
+    return env
+
+
+def byte_compile() -> None:
+    """One untimed import of the CLI, so that the timed processes find the byte code a user's earlier one wrote."""
+    subprocess.run([sys.executable, "-c", "import sphere_md.cli; sphere_md.cli.build_parser()"], env=_env(), check=True)
+
+
 def sphere_md_run(cache: str, workdir: str) -> dict:
-    env = dict(os.environ, SPHERE_MD_CACHE_DIR=cache, JAX_LOG_COMPILES="1", JAX_PLATFORMS="cpu")
+    env = _env(SPHERE_MD_CACHE_DIR=cache, JAX_LOG_COMPILES="1")
     out = os.path.join(workdir, "run.nc")
     start = time.perf_counter()
     done = subprocess.run([sys.executable, "-m", "sphere_md", "run", "--out", out, "--no-progress"], env=env,
@@ -70,12 +85,21 @@ def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", default=os.path.join(os.path.dirname(os.path.abspath(__file__)), "default_run.json"))
     parser.add_argument("--no-lammps", action="store_true")
+    parser.add_argument("--rounds", type=int, default=3, help="cold + warm pairs, each with a new cache folder "
+                                                              "(the medians are reported)")
     args = parser.parse_args(argv)
+    byte_compile()
+    rounds = []
     with tempfile.TemporaryDirectory() as workdir:
-        cache = os.path.join(workdir, "cache")
-        cold = sphere_md_run(cache, workdir)
-        warm = sphere_md_run(cache, workdir)
+        for k in range(args.rounds):
+            cache = os.path.join(workdir, f"cache{k}")
+            rounds.append((sphere_md_run(cache, workdir), sphere_md_run(cache, workdir)))
         lammps = [] if args.no_lammps else [lammps_run(r, workdir) for r in (1, 2)]
+    median = len(rounds) // 2
+    cold = dict(sorted((c for c, _ in rounds), key=lambda r: r["wall_s"])[median], all_wall_s=[c["wall_s"] for c, _
+                                                                                            in rounds])
+    warm = dict(sorted((w for _, w in rounds), key=lambda r: r["wall_s"])[median], all_wall_s=[w["wall_s"] for _, w
+                                                                                            in rounds])
     rows = [("sphere_md cold (empty cache)", cold["wall_s"], f"{cold['xla_compilations']} XLA programs, run loop "
              f"{cold['run_loop_compilations']}"),
             ("sphere_md warm (cache filled)", warm["wall_s"], f"{warm['xla_compilations']} programs, loaded from the cache")]

@@ -36,6 +36,7 @@ import numpy as np
 
 from sphere_md import capacities
 from sphere_md.backend import default_float
+from sphere_md.compile_options import RUN_ONCE
 from sphere_md.driver import CompileAhead, run_chunks
 from sphere_md.integrators import get_integrator
 from sphere_md.member_states import (  # noqa: F401  (the grid's members, re-exported)
@@ -96,7 +97,7 @@ def _observe_members(carry, params, t, integrator, trajectory):
     return jax.vmap(lambda c, p: observe(c, p, t, integrator, trajectory))(carry, params)
 
 
-@functools.partial(jax.jit, static_argnames=("integrator",))
+@functools.partial(jax.jit, static_argnames=("integrator",), compiler_options=RUN_ONCE)
 def _final_members(carry, params, integrator):
     return jax.vmap(get_integrator(integrator).to_state)(carry.integrator, params)
 
@@ -108,14 +109,14 @@ def _initial_members(states: State, params: Params, integrator: str, t0, neighbo
     return jax.vmap(lambda s, p, nb: initial_carry(s, p, integrator, t0, neighbors=nb))(states, params, neighbors)
 
 
-@functools.partial(jax.jit, static_argnames=("integrator", "trajectory"))
+@functools.partial(jax.jit, static_argnames=("integrator", "trajectory"), compiler_options=RUN_ONCE)
 def _start_members(states: State, params: Params, integrator, t0, neighbors, trajectory):
     """(the members' initial carry, their records at t0): the start as one program (one compilation, not two)."""
     carry = _initial_members(states, params, integrator, t0, neighbors)
     return carry, _observe_members(carry, params, t0, integrator, trajectory)
 
 
-@jax.jit
+@functools.partial(jax.jit, compiler_options=RUN_ONCE)
 def _embedded_members(states: State, params: Params):
     return jax.vmap(lambda s, p: p.surface.embed(s.theta, s.phi, s.v_theta, s.v_phi)[0])(states, params)
 

@@ -20,6 +20,7 @@ from sphere_md import neighbors as nl
 from sphere_md import rotation
 from sphere_md import series as series_table
 from sphere_md._pytree import dataclass
+from sphere_md.compile_options import RUN_ONCE
 from sphere_md.forces import AllPairs, ContactState, ForceModel, VerletList, deepest_contact, outside_band
 from sphere_md.integrators import get_integrator
 from sphere_md.integrators.base import positions_of
@@ -372,10 +373,10 @@ def advance(carry: SimCarry, params: Params, dt, t_start, **options):
 
 
 # One compiled program instead of ~100 op-by-op compilations (seconds at every CLI start).
-_initial_carry_jit = jax.jit(initial_carry, static_argnames=("integrator",))
+_initial_carry_jit = jax.jit(initial_carry, static_argnames=("integrator",), compiler_options=RUN_ONCE)
 
 
-@functools.partial(jax.jit, static_argnames=("integrator", "trajectory"))
+@functools.partial(jax.jit, static_argnames=("integrator", "trajectory"), compiler_options=RUN_ONCE)
 def _start_jit(state, params, integrator, t0, neighbors, trajectory):
     """(the initial carry, the record at t0): a run's start as one program (one compilation of ~1 s, not two)."""
     carry = initial_carry(state, params, integrator, t0, neighbors=neighbors)

@@ -36,6 +36,7 @@ import numpy as np
 
 from sphere_md import capacities, records
 from sphere_md import neighbors as nl
+from sphere_md.compile_options import RUN_ONCE
 from sphere_md.driver import CompileAhead, overflowed, run_chunks, until_fits  # noqa: F401  (re-exported)
 from sphere_md.integrators import get_integrator
 from sphere_md.integrators.base import positions_of
@@ -121,7 +122,7 @@ def resolve_pairs(pairs: str, n_slots: int, spin: bool = False) -> str:
     return pairs
 
 
-@functools.partial(jax.jit, static_argnames=("integrator", "batched"))
+@functools.partial(jax.jit, static_argnames=("integrator", "batched"), compiler_options=RUN_ONCE)
 def _positions_jit(integrator_carry, params, integrator, batched=False):
     """(positions, active, diameter) of an integrator carry (each with a member axis when ``batched``)."""
     integ = get_integrator(integrator)
@@ -133,17 +134,17 @@ def _positions_jit(integrator_carry, params, integrator, batched=False):
     return jax.vmap(one)(integrator_carry, params) if batched else one(integrator_carry, params)
 
 
-@functools.partial(jax.jit, static_argnames=("integrator",))
+@functools.partial(jax.jit, static_argnames=("integrator",), compiler_options=RUN_ONCE)
 def _state_jit(integrator_carry, params, integrator):
     """The State of an integrator carry, as one program (eagerly its chart is ~20 small ops, each compiled once
     and dispatched at every chunk's result)."""
     return get_integrator(integrator).to_state(integrator_carry, params)
 
 
-_embedded_jit = jax.jit(_embedded)
+_embedded_jit = jax.jit(_embedded, compiler_options=RUN_ONCE)
 
 
-@functools.partial(jax.jit, static_argnames=("batched",))
+@functools.partial(jax.jit, static_argnames=("batched",), compiler_options=RUN_ONCE)
 def _remap_springs(history, nbrs, batched):
     def one(h, nb):
         return remap_history(h, nb, nb.idx.shape[0])

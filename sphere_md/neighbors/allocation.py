@@ -15,6 +15,7 @@ import numpy as np
 
 from sphere_md.ablations import reach_margin
 from sphere_md.boundaries import near_walls
+from sphere_md.compile_options import RUN_ONCE
 from sphere_md.neighbors.cells import _cells, _close_candidates, _stencil, grid_for
 from sphere_md.neighbors.constants import CONTACT_MARGIN, CONTACT_MULTIPLIER, DEFAULT_SKIN
 from sphere_md.neighbors.tables import _near_pairs
@@ -35,12 +36,12 @@ def _maybe_vmap(fn, batched):
 
 # Module-level jitted pieces of allocate (static: grid, capacities, batching), so that allocating again for the
 # same shapes (a resumed run, a redone chunk, an ensemble) compiles nothing.
-@functools.partial(jax.jit, static_argnames=("grid", "batched"))
+@functools.partial(jax.jit, static_argnames=("grid", "batched"), compiler_options=RUN_ONCE)
 def _max_occupancy(pos, active, params, grid, batched):
     return _maybe_vmap(lambda p, a, q: _cells(p, a, q, grid)[-1][:-1].max(initial=0), batched)(pos, active, params)
 
 
-@functools.partial(jax.jit, static_argnames=("grid", "cell_capacity", "batched"))
+@functools.partial(jax.jit, static_argnames=("grid", "cell_capacity", "batched"), compiler_options=RUN_ONCE)
 def _max_count(pos, active, params, cutoff, grid, cell_capacity, batched):
     """(largest row count, number of unordered pairs) at pos."""
     def one(p, a, q):
@@ -50,7 +51,8 @@ def _max_count(pos, active, params, cutoff, grid, cell_capacity, batched):
     return _maybe_vmap(one, batched)(pos, active, params)
 
 
-@functools.partial(jax.jit, static_argnames=("grid", "cell_capacity", "max_neighbors", "max_pairs", "batched"))
+@functools.partial(jax.jit, static_argnames=("grid", "cell_capacity", "max_neighbors", "max_pairs", "batched"),
+                   compiler_options=RUN_ONCE)
 def _fresh(pos, active, params, cutoff, skin, grid, cell_capacity, max_neighbors, max_pairs, batched):
     def one(p, a, q):
         n = p.shape[0]
@@ -66,7 +68,7 @@ def _fresh(pos, active, params, cutoff, skin, grid, cell_capacity, max_neighbors
     return _maybe_vmap(one, batched)(pos, active, params)
 
 
-@functools.partial(jax.jit, static_argnames=("batched",))
+@functools.partial(jax.jit, static_argnames=("batched",), compiler_options=RUN_ONCE)
 def _wall_count(nbrs, pos, active, diameter, params, batched):
     """The number of wall-list disks at pos (for the contact skin of ``nbrs``)."""
     def one(nb, p, a, d, q):
@@ -75,7 +77,7 @@ def _wall_count(nbrs, pos, active, diameter, params, batched):
     return _maybe_vmap(one, batched)(nbrs, pos, active, diameter, params)
 
 
-@functools.partial(jax.jit, static_argnames=("batched",))
+@functools.partial(jax.jit, static_argnames=("batched",), compiler_options=RUN_ONCE)
 def _contact_count(nbrs, pos, active, diameter, params, batched):
     """The number of contact-list pairs at pos (the pairs of the list ``nbrs`` built there)."""
     def one(nb, p, a, d, q):
