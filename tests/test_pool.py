@@ -58,3 +58,12 @@ def test_a_part_run_by_a_worker_equals_the_part_run_here(tmp_path):
 def test_an_error_in_a_worker_reaches_the_caller():
     with pytest.raises(FileNotFoundError):
         pool.run([pool.Job(os.stat, ("/nonexistent/file",), 1.0, "a"), _job(1.0, "b")], 2)
+
+
+def test_reproduce_refuses_no_workers_with_one_line(tmp_path, capsys):
+    from sphere_md.cli import main
+
+    assert main(["reproduce", "--grid", "tiny", "--out", str(tmp_path / "out"), "--jobs", "0"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--jobs 0" in err[0] and "at least 1" in err[0]
+    assert not (tmp_path / "out").exists()
