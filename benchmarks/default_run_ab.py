@@ -20,6 +20,8 @@ import tempfile
 import time
 
 HERE = os.path.dirname(os.path.abspath(__file__))
+sys.path.insert(0, HERE)
+from results_file import write_json  # noqa: E402
 
 
 def commit_of(tree: str) -> str:
@@ -62,10 +64,7 @@ def main(argv=None) -> int:
                   trees=list(names.values()), cores=os.cpu_count(), date=time.strftime("%Y-%m-%d"), rounds=rounds,
                   medians=medians)
     print(json.dumps(medians))
-    tmp = args.out + ".tmp"
-    with open(tmp, "w") as handle:
-        json.dump(result, handle, indent=1)
-    os.replace(tmp, args.out)
+    write_json(args.out, result)
     return 0
 
 

@@ -36,6 +36,7 @@ from concurrent.futures import ThreadPoolExecutor
 HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path.insert(0, HERE)
 from falling_pile import _LAMMPS_INPUT, lammps_env  # noqa: E402
+from results_file import write_json  # noqa: E402
 
 RADII = (8.0, 10.0, 12.0, 14.0)
 REPLICAS = 4
@@ -148,10 +149,7 @@ def main(argv=None) -> int:
         print(f"LAMMPS, 16 members two at a time: {lammps['particle_steps_per_s']:.3g} particle-steps/s (loop time "
               f"{lammps['loop_sum_s']:.1f} s summed), all 16 processes {lammps['wall_two_at_a_time_s']:.1f} s")
         print(f"sphere_md / LAMMPS: stepping {result['ratio_stepping']:.2f}, end to end {result['ratio_end_to_end']:.2f}")
-    tmp = args.out + ".tmp"
-    with open(tmp, "w") as handle:
-        json.dump(result, handle, indent=1)
-    os.replace(tmp, args.out)
+    write_json(args.out, result)
     return 0
 
 

@@ -22,6 +22,8 @@ import tempfile
 import time
 
 HERE = os.path.dirname(os.path.abspath(__file__))
+sys.path.insert(0, HERE)
+from results_file import write_json  # noqa: E402
 
 
 def _env(**extra) -> dict:
@@ -68,10 +70,7 @@ def main(argv=None) -> int:
             print(json.dumps(runs[-1]), flush=True)
     result = dict(command=f"python benchmarks/quick_grid.py --jobs {args.jobs}", cores=os.cpu_count(),
                   date=time.strftime("%Y-%m-%d"), runs=runs)
-    tmp = args.out + ".tmp"
-    with open(tmp, "w") as handle:
-        json.dump(result, handle, indent=1)
-    os.replace(tmp, args.out)
+    write_json(args.out, result)
     return 0
 
 
