@@ -14,7 +14,7 @@ import os
 from sphere_md.studies import plan
 from sphere_md.validation import InputError
 
-STUDIES = ("sphere_md.studies.reproduce", "sphere_md.studies.report")
+STUDIES = ("sphere_md.studies.reproduce", "sphere_md.studies.report", "sphere_md.studies.pool")
 
 
 def add_parser(sub):
@@ -61,7 +61,8 @@ def reproduce_command(args) -> int:
     if not os.path.isdir(parent):
         raise InputError(f"--out {args.out!r}: its parent folder {parent!r} does not exist")
     grid = args.grid or ("quick" if args.quick else "standard")
+    jobs = importlib.import_module("sphere_md.studies.pool").default_jobs() if args.jobs is None else args.jobs
     importlib.import_module("sphere_md.studies.reproduce").reproduce(args.out, grid, progress=args.progress,
-                                                                    jobs=args.jobs)
+                                                                    jobs=jobs)
     print(f"wrote {os.path.join(args.out, 'REPORT.md')} and the figures and data beside it")
     return 0

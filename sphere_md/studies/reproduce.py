@@ -172,14 +172,16 @@ def figures(out_dir, tables, grid, progress, raw_dir=None) -> None:
     plots.figure_mechanism(collision_data(), os.path.join(out_dir, "fig4_mechanism.png"))
 
 
-def reproduce(out_dir, grid_name: str = "quick", progress: bool = True, jobs: int | None = None) -> str:
+def reproduce(out_dir, grid_name: str = "quick", progress: bool = True, jobs: int = 1) -> str:
     """Run (or continue) every study of the grid into ``out_dir``, then judge it; return REPORT.md's text.
 
-    ``jobs``: worker processes for the studies' parts and the checks (:mod:`sphere_md.studies.pool`; default
-    :func:`sphere_md.studies.pool.default_jobs`, 1 runs everything in this process).  The mechanism grids run
-    each part in a process of its own, one at a time, whatever ``jobs`` says."""
+    ``jobs``: worker processes for the studies' parts and the checks (:mod:`sphere_md.studies.pool`); 1 (the
+    default here) runs everything in this process.  ``sphere-md reproduce`` asks for
+    :func:`sphere_md.studies.pool.default_jobs`; a script that asks for more than one must guard its own start with
+    ``if __name__ == "__main__":`` (the workers are spawned and import the script's main module).  The mechanism
+    grids run each part in a process of its own, one at a time, whatever ``jobs`` says."""
     grid = plan.GRIDS[grid_name]
-    jobs = pool.default_jobs() if jobs is None else int(jobs)
+    jobs = int(jobs)
     if jobs < 1:
         raise InputError(f"--jobs {jobs} is not allowed: give at least 1 (worker processes)")
     os.makedirs(out_dir, exist_ok=True)
