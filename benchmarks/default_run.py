@@ -29,27 +29,20 @@ import time
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
+from common import child_env  # noqa: E402
 from falling_pile import _LAMMPS_INPUT, lammps_env  # noqa: E402
 
 RADIUS, N, STEPS, LATITUDE_DEG = 10.0, 100, 10000, 45.0
 RUN_LOOP = ("scan_records", "advance")
 
 
-def _env(**extra) -> dict:
-    env = dict(os.environ, JAX_PLATFORMS="cpu", **extra)
-    # as the Makefile does: this VM sets PYTHONDONTWRITEBYTECODE=1, under which every process would compile the
-    # ~1 900 modules it imports again (a user's Python keeps their byte code)
-    env.pop("PYTHONDONTWRITEBYTECODE", None)
-    return env
-
-
 def byte_compile() -> None:
     """One untimed import of the CLI, so that the timed processes find the byte code a user's earlier one wrote."""
-    subprocess.run([sys.executable, "-c", "import sphere_md.cli; sphere_md.cli.build_parser()"], env=_env(), check=True)
+    subprocess.run([sys.executable, "-c", "import sphere_md.cli; sphere_md.cli.build_parser()"], env=child_env(), check=True)
 
 
 def sphere_md_run(cache: str, workdir: str) -> dict:
-    env = _env(SPHERE_MD_CACHE_DIR=cache, JAX_LOG_COMPILES="1")
+    env = child_env(SPHERE_MD_CACHE_DIR=cache, JAX_LOG_COMPILES="1")
     out = os.path.join(workdir, "run.nc")
     start = time.perf_counter()
     done = subprocess.run([sys.executable, "-m", "sphere_md", "run", "--out", out, "--no-progress"], env=env,

@@ -21,7 +21,7 @@ import time
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path.insert(0, HERE)
-from results_file import write_json  # noqa: E402
+from common import write_json  # noqa: E402
 
 
 def commit_of(tree: str) -> str:

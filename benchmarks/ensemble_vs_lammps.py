@@ -35,8 +35,8 @@ from concurrent.futures import ThreadPoolExecutor
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path.insert(0, HERE)
+from common import child_env, write_json  # noqa: E402
 from falling_pile import _LAMMPS_INPUT, lammps_env  # noqa: E402
-from results_file import write_json  # noqa: E402
 
 RADII = (8.0, 10.0, 12.0, 14.0)
 REPLICAS = 4
@@ -77,9 +77,7 @@ def child(steps: int) -> dict:
 
 
 def bench_sphere_md(steps: int) -> dict:
-    env = dict(os.environ, JAX_PLATFORMS="cpu", SPHERE_MD_CACHE_DIR="off")
-    env["PYTHONPATH"] = os.pathsep.join([os.path.dirname(HERE)] + [p for p in env.get("PYTHONPATH", "").split(
-        os.pathsep) if p])
+    env = child_env(os.path.dirname(HERE), SPHERE_MD_CACHE_DIR="off")
     start = time.perf_counter()
     done = subprocess.run([sys.executable, __file__, "--child", "--steps", str(steps)], env=env, capture_output=True,
                           text=True, timeout=3600)

@@ -23,22 +23,16 @@ import time
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path.insert(0, HERE)
-from results_file import write_json  # noqa: E402
+from common import child_env, write_json  # noqa: E402
 
-
-def _env(**extra) -> dict:
-    env = dict(os.environ, JAX_PLATFORMS="cpu", **extra)
-    env.pop("PYTHONDONTWRITEBYTECODE", None)
-    env["PYTHONPATH"] = os.pathsep.join([os.path.dirname(HERE)] + [p for p in env.get("PYTHONPATH", "").split(
-        os.pathsep) if p])
-    return env
+REPO = os.path.dirname(HERE)
 
 
 def one(jobs: int, workdir: str, tag: str) -> dict:
     out, cache = os.path.join(workdir, f"out_{tag}"), os.path.join(workdir, f"cache_{tag}")
     command = [sys.executable, "-m", "sphere_md", "reproduce", "--quick", "--out", out, "--jobs", str(jobs)]
     start = time.perf_counter()
-    done = subprocess.run(command, env=_env(SPHERE_MD_CACHE_DIR=cache), capture_output=True, text=True,
+    done = subprocess.run(command, env=child_env(REPO, SPHERE_MD_CACHE_DIR=cache), capture_output=True, text=True,
                           timeout=3600)
     wall = time.perf_counter() - start
     if done.returncode != 0:
@@ -61,8 +55,8 @@ def main(argv=None) -> int:
     parser.add_argument("--jobs", default="2,1", help="comma-separated worker counts, run in this order")
     parser.add_argument("--out", default=os.path.join(HERE, "quick_grid.json"))
     args = parser.parse_args(argv)
-    subprocess.run([sys.executable, "-c", "import sphere_md.studies.reproduce, sphere_md.studies.report"], env=_env(),
-                   check=True)
+    subprocess.run([sys.executable, "-c", "import sphere_md.studies.reproduce, sphere_md.studies.report"],
+                   env=child_env(REPO), check=True)
     runs = []
     with tempfile.TemporaryDirectory() as workdir:
         for k, jobs in enumerate(int(j) for j in args.jobs.split(",")):

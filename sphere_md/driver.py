@@ -28,7 +28,8 @@ class CompileAhead:
     start) while this thread compiles and runs the start, it is ready sooner (XLA compiles without the GIL, on the
     second core).  JAX keeps the executable with the traced function, so the call with arrays of those shapes that
     follows :meth:`join` compiles nothing.  :meth:`join` before that call (two compilations of one program at once
-    would both run); an error on the thread is dropped there (the call then compiles, and raises, as it would have).
+    would both run: :func:`run_chunks` joins the one it is given); an error on the thread is dropped there (the
+    call then compiles, and raises, as it would have).
     """
 
     def __init__(self, jitted, *args, **kwargs):
@@ -70,7 +71,8 @@ def until_fits(run, start, regrow, did_overflow=lambda outputs: overflowed(outpu
 
 
 def run_chunks(config: RunConfig, carry, done_records: int, advance_chunk: Callable, regrow: Callable,
-               keep: Callable[[Any, Any, Any, int], bool], checkpoint: Callable[[Any, int], None] | None = None):
+               keep: Callable[[Any, Any, Any, int], bool], checkpoint: Callable[[Any, int], None] | None = None,
+               ahead: CompileAhead | None = None):
     """Advance ``carry`` from record ``done_records`` to the end of the run, one chunk at a time (host side).
 
     advance_chunk(start) -> (carry, recorded)   one compiled chunk of ``config.chunk_records`` records
@@ -81,9 +83,13 @@ def run_chunks(config: RunConfig, carry, done_records: int, advance_chunk: Calla
                                                 whether the run goes on (False: a fault stopped it)
     checkpoint(carry, done_records)             after every chunk but the last of a run that goes on (progress,
                                                 checkpoints)
+    ahead                                       the chunk program compiling on its thread, joined before the
+                                                first chunk
 
     Returns (the final carry, the chunks redone after an overflow).
     """
+    if ahead is not None:
+        ahead.join()
     chunk = config.chunk_records
     redone_chunks = 0
     while done_records < config.n_records:

@@ -305,12 +305,10 @@ def simulate_members(params: Params, states: State | None, *, steps: int = 10000
         if callback is not None:
             callback(result(c, True))
 
-    if ahead is not None:
-        ahead.join()
     # an overflow redoes the chunk, every member, from its start with a larger shared list
     dev_carry, _ = run_chunks(
         config, dev_carry, done["records"],
         lambda start: advance_members(start, dev_params, dt_arr, t0_arr, stop_step, **options),
         lambda start, out: place(regrow_neighbors(start, out[0], dev_params, integrator, batched=True)),
-        keep, checkpoint)
+        keep, checkpoint, ahead)
     return result(dev_carry, False)

@@ -303,11 +303,9 @@ def simulate(params: Params, state: State, *, steps: int = 10000, dt: float = 1e
         if callback is not None:
             callback(_result(series, carry, params, given_params, integrator, "running", options, None, stats))
 
-    if ahead is not None:
-        ahead.join()
     carry, stats["redone_chunks"] = run_chunks(
         config, carry, records.records_done(int(carry.step), record_every), advance_chunk,
-        lambda start, out: regrow_neighbors(start, out[0], params, integrator), keep, checkpoint)
+        lambda start, out: regrow_neighbors(start, out[0], params, integrator), keep, checkpoint, ahead)
     return _result(series, carry, params, given_params, integrator, outcome["status"], options, outcome["fault"],
                    stats)
 

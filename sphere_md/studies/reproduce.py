@@ -40,13 +40,13 @@ def _check_builders(grid) -> dict:
     }
 
 
-def _check_signature(grid) -> str:
+def _checks_signature(grid) -> str:
     return json.dumps({"grid": grid.signature(), "version": __version__}, sort_keys=True)
 
 
 def pending_checks(grid, out_dir) -> list:
     """The names of the checks whose file is missing or from another grid or version."""
-    signature = _check_signature(grid)
+    signature = _checks_signature(grid)
     out = []
     for name in _check_builders(grid):
         path = os.path.join(out_dir, name)
@@ -63,7 +63,7 @@ def run_check(name: str, grid_name: str, out_dir: str, progress: bool = False) -
     grid = plan.GRIDS[grid_name]
     _log(progress, f"check {name}")
     ds = _check_builders(grid)[name]()
-    ds.attrs["reproduce_signature"] = _check_signature(grid)
+    ds.attrs["reproduce_signature"] = _checks_signature(grid)
     ds.attrs.setdefault("format", "sphere_md")
     write_netcdf(ds, os.path.join(out_dir, name))
 
@@ -198,6 +198,10 @@ def reproduce(out_dir, grid_name: str = "quick", progress: bool = True, jobs: in
     return text
 
 
+#: a check's cost in pool.part_cost's unit (member particle-steps): each takes ~3-6 s of the quick grid
+CHECK_COST = 1.5e7
+
+
 def _parallel_jobs(grid, all_studies, out_dir, progress) -> list:
     """The pool's jobs: every part still to run, then every check still to compute."""
     out = []
@@ -208,10 +212,6 @@ def _parallel_jobs(grid, all_studies, out_dir, progress) -> list:
     for name in pending_checks(grid, out_dir):
         out.append(pool.Job(run_check, (name, grid.name, out_dir, progress), CHECK_COST, ("check", name)))
     return out
-
-
-#: a check's cost in pool.part_cost's unit (member particle-steps): each takes ~3-6 s of the quick grid
-CHECK_COST = 1.5e7
 
 
 def _reproduce(out_dir, grid, progress, jobs=1):

@@ -114,38 +114,51 @@ def part_message(study: specs.Study, k: int, part: specs.Part) -> str:
             f"{part.replicas}, {part.steps} steps of {part.dt:g}" + (" (float64)" if part.x64 else ""))
 
 
+def _finished_part(part: specs.Part, path: str, sig: str, existing: xr.Dataset | None,
+                   isolate: bool = False) -> xr.Dataset:
+    """The part's finished file: ``existing`` if it ran to its end, else the part run now (continuing the checkpoint
+    ``existing``; in its own process when float64 or ``isolate``)."""
+    if existing is not None and _finished(existing):
+        return existing
+    if part.x64 or isolate:
+        return _run_part_subprocess(part, path, sig)
+    return run_part(part, path, sig, resume=existing)
+
+
 def run_part_job(part_spec: dict, path: str, sig: str, message: str = "") -> None:
-    """One part as a worker's job (:mod:`sphere_md.studies.pool`): float64 parts in their own process, the others
-    here, continuing the checkpoint at ``path`` if there is one; ``message`` is logged as it starts."""
-    part = specs.Part.from_dict(part_spec)
+    """One part as a worker's job (:mod:`sphere_md.studies.pool`): :func:`_finished_part` of the file at ``path``;
+    ``message`` is logged as it starts."""
     log(bool(message), message)
     os.makedirs(os.path.dirname(path), exist_ok=True)
-    if part.x64:
-        _run_part_subprocess(part, path, sig)
-        return
-    existing = _check_signature(path, sig)
-    if existing is not None and _finished(existing):
-        return
-    run_part(part, path, sig, resume=existing)
+    _finished_part(specs.Part.from_dict(part_spec), path, sig, _check_signature(path, sig))
+
+
+def _complete_table(grid, study: specs.Study, out_dir: str) -> xr.Dataset | None:
+    """The study's complete table in ``out_dir`` (same signature), or None; a table of an older format of the same
+    runs is removed (it is rebuilt from the raw sweeps), one of another grid, model or version refused."""
+    sig = signature(grid, study)
+    table_path = os.path.join(out_dir, f"table_{study.name}.nc")
+    if os.path.exists(table_path) and _stale_table(table_path, sig):
+        os.remove(table_path)
+    table = _check_signature(table_path, sig)
+    return table if table is not None and table.attrs.get("status") == "complete" else None
+
+
+def _part_files(grid, study: specs.Study, out_dir: str):
+    """(k, part, raw path, part signature, the file at that path or None) for each part of ``study``."""
+    for k, part in enumerate(study.parts):
+        path = os.path.join(out_dir, "raw", f"{study.name}__{k}.nc")
+        sig = signature(grid, study, part)
+        yield k, part, path, sig, _check_signature(path, sig)
 
 
 def pending_parts(grid, study: specs.Study, out_dir: str) -> list:
     """(part, raw path, part signature, progress message) of each part of ``study`` still to run (none when its
     table is complete); a file of another grid, model or version is refused (InputError) as in :func:`run_study`."""
-    sig = signature(grid, study)
-    table_path = os.path.join(out_dir, f"table_{study.name}.nc")
-    if os.path.exists(table_path) and not _stale_table(table_path, sig):
-        table = _check_signature(table_path, sig)
-        if table is not None and table.attrs.get("status") == "complete":
-            return []
-    out = []
-    for k, part in enumerate(study.parts):
-        path = os.path.join(out_dir, "raw", f"{study.name}__{k}.nc")
-        part_sig = signature(grid, study, part)
-        existing = _check_signature(path, part_sig)
-        if existing is None or not _finished(existing):
-            out.append((part, path, part_sig, part_message(study, k, part)))
-    return out
+    if _complete_table(grid, study, out_dir) is not None:
+        return []
+    return [(part, path, sig, part_message(study, k, part)) for k, part, path, sig, existing
+            in _part_files(grid, study, out_dir) if existing is None or not _finished(existing)]
 
 
 def study_timing(parts) -> dict:
@@ -168,31 +181,18 @@ def _finished(ds: xr.Dataset) -> bool:
 def run_study(grid, study: specs.Study, out_dir: str, log=None, isolate: bool = False) -> xr.Dataset:
     """The study's table, from the folder if it is there (same signature), else by running its parts (each in
     its own process with ``isolate``; float64 parts always)."""
-    sig = signature(grid, study)
-    table_path = os.path.join(out_dir, f"table_{study.name}.nc")
-    if os.path.exists(table_path) and _stale_table(table_path, sig):
-        os.remove(table_path)   # an older table format of the same runs: rebuilt below from the raw sweeps
-    table = _check_signature(table_path, sig)
-    if table is not None and table.attrs.get("status") == "complete":
+    table = _complete_table(grid, study, out_dir)
+    if table is not None:
         return table
-    raw_dir = os.path.join(out_dir, "raw")
-    os.makedirs(raw_dir, exist_ok=True)
+    os.makedirs(os.path.join(out_dir, "raw"), exist_ok=True)
     started = time.perf_counter()
     parts, ran = [], False
-    for k, part in enumerate(study.parts):
-        path = os.path.join(raw_dir, f"{study.name}__{k}.nc")
-        part_sig = signature(grid, study, part)
-        existing = _check_signature(path, part_sig)
-        if existing is not None and _finished(existing):
-            parts.append(existing)
-            continue
-        if log:
-            log(part_message(study, k, part))
-        ran = True
-        if part.x64 or isolate:
-            parts.append(_run_part_subprocess(part, path, part_sig))
-        else:
-            parts.append(run_part(part, path, part_sig, resume=existing))
+    for k, part, path, part_sig, existing in _part_files(grid, study, out_dir):
+        if existing is None or not _finished(existing):
+            ran = True
+            if log:
+                log(part_message(study, k, part))
+        parts.append(_finished_part(part, path, part_sig, existing, isolate))
     wall = time.perf_counter() - started
     timing = study_timing(parts)
     if not ran and timing:
@@ -203,9 +203,10 @@ def run_study(grid, study: specs.Study, out_dir: str, log=None, isolate: bool = 
             f"{timing['programs_compiled']} programs ({timing['programs_loaded']} loaded from the cache), "
             f"{timing['stepping_time_s']:.0f} s stepping")
     table = claims.member_table(parts, value_dim=study.value_dim, study=study.name, split=study.split,
-                                attrs={"reproduce_signature": sig, "status": "complete", "column": study.column,
-                                       "reading": study.reading, "wall_time_s": round(wall, 1), **timing})
-    claims.write_table(table, table_path)
+                                attrs={"reproduce_signature": signature(grid, study), "status": "complete",
+                                       "column": study.column, "reading": study.reading,
+                                       "wall_time_s": round(wall, 1), **timing})
+    claims.write_table(table, os.path.join(out_dir, f"table_{study.name}.nc"))
     return table
 
 
