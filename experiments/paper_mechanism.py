@@ -113,14 +113,17 @@ def main(argv=None) -> int:
     parser.add_argument("--out", required=True, help="the mechanism grid's folder (run or continued there)")
     parser.add_argument("--grid", default="mechanism", choices=("mechanism", "mechanism-long", "tiny-mechanism"))
     parser.add_argument("--judge-only", action="store_true", help="do not simulate: publish what the folder holds")
+    parser.add_argument("--jobs", type=int, default=None, metavar="N",
+                        help="worker processes (as sphere-md reproduce --jobs; default: the usable cores, at most 4)")
     parser.add_argument("--results", default=RESULTS)
     parser.add_argument("--summary", default=SUMMARY)
     args = parser.parse_args(argv)
     if not args.judge_only:
+        from sphere_md.studies.pool import default_jobs
         from sphere_md.studies.reproduce import reproduce
 
         started = time.perf_counter()
-        reproduce(args.out, args.grid)
+        reproduce(args.out, args.grid, jobs=default_jobs() if args.jobs is None else args.jobs)
         print(f"mechanism grid done in {time.perf_counter() - started:.0f} s")
     print(publish(args.out, args.results, args.summary, args.grid))
     return 0

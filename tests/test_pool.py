@@ -43,6 +43,15 @@ def test_one_worker_runs_in_this_process_and_a_group_in_one_other():
     assert len(usage[1].busy) == len(set(pids)) and usage[1].span >= max(usage[1].busy)
 
 
+def test_fresh_workers_give_each_group_a_new_process():
+    jobs = [_job(3.0, "a"), _job(2.0, "b"), _job(3.0, "a"), _job(1.0, "c")]
+    usage = []
+    pids = pool.run(jobs, 2, usage, fresh=True)
+    assert os.getpid() not in pids and pids[0] == pids[2]
+    assert len({pids[0], pids[1], pids[3]}) == 3
+    assert len(usage[0].busy) == 3 and usage[0].workers == 2 and "3 processes, 2 at a time" in usage[0].line()
+
+
 def test_a_part_run_by_a_worker_equals_the_part_run_here(tmp_path):
     part = specs.Part((("ablation", "none"),), (5.0,), (8,), 2, 60, 2e-3, 20)
     here, there = str(tmp_path / "here.nc"), str(tmp_path / "there.nc")

@@ -38,8 +38,9 @@ def add_parser(sub):
                    help="only re-render DIR/REPORT.md and DIR/metrics.json from the tables and checks in DIR")
     p.add_argument("--jobs", type=int, default=None, metavar="N",
                    help="worker processes for the studies' parts and the checks (default: the cores this process "
-                        "may use, at most 4; 1 runs everything in this process; the mechanism grids run one part "
-                        "at a time in its own process); the files written do not depend on it")
+                        "may use, at most 4; 1 runs everything in this process; the mechanism grids run each part "
+                        "in a process of its own, each shape group in a new worker); the files written do not "
+                        "depend on it")
     p.add_argument("--no-progress", dest="progress", action="store_false", help="no progress messages")
     p.set_defaults(func=reproduce_command)
     return p

@@ -96,22 +96,28 @@ def _init_worker(cache_folder: str | None, x64: bool) -> None:
 
 @dataclasses.dataclass(frozen=True)
 class Usage:
-    """How the workers spent a :func:`run`: each worker's busy time [s] and the span of the whole pool [s]."""
+    """How the workers spent a :func:`run`: each worker process's busy time [s], the span of the whole pool [s] and
+    the number of workers at a time (fewer than the processes when each group had a fresh one)."""
 
     busy: tuple
     span: float
+    workers: int = 0
 
     def line(self) -> str:
+        if self.workers and len(self.busy) > self.workers:
+            return (f"{len(self.busy)} processes, {self.workers} at a time, busy {sum(self.busy):.0f} s of "
+                    f"{self.workers} x {self.span:.0f} s")
         busy = ", ".join(f"{b:.0f}" for b in self.busy)
         return f"{len(self.busy)} workers busy {busy} s of {self.span:.0f} s"
 
 
-def run(jobs: Sequence[Job], workers: int, usage: list | None = None) -> list:
+def run(jobs: Sequence[Job], workers: int, usage: list | None = None, fresh: bool = False) -> list:
     """Run ``jobs`` on ``workers`` processes (in this process when one is asked or there is at most one job), the
     groups of :func:`groups` in their order, each taken by the next idle worker; return their results in the jobs'
     order, and append a :class:`Usage` to ``usage`` if one is given.  The first job that raises cancels the
     groups not yet started (those running finish; their files are complete or checkpointed) and its error is
-    raised."""
+    raised.  ``fresh``: each group in a new worker process (``max_tasks_per_child=1``), for grids whose programs
+    are too many for one process (jaxlib's JIT memory ran out after ~60 compiled programs in one)."""
     workers = max(1, min(int(workers), len(jobs)))
     started = time.time()
     order = groups(jobs)
@@ -120,7 +126,8 @@ def run(jobs: Sequence[Job], workers: int, usage: list | None = None) -> list:
     else:
         init = (jax.config.jax_compilation_cache_dir or None, bool(jax.config.jax_enable_x64))
         context = multiprocessing.get_context("spawn")
-        with ProcessPoolExecutor(workers, mp_context=context, initializer=_init_worker, initargs=init) as executor:
+        with ProcessPoolExecutor(workers, mp_context=context, initializer=_init_worker, initargs=init,
+                                 max_tasks_per_child=1 if fresh else None) as executor:
             futures = [executor.submit(_run_group, [(jobs[k].function, jobs[k].args) for k in ks]) for ks in order]
             wait(futures, return_when=FIRST_EXCEPTION)
             failed = [f for f in futures if f.done() and f.exception() is not None]
@@ -134,5 +141,5 @@ def run(jobs: Sequence[Job], workers: int, usage: list | None = None) -> list:
         busy: dict[int, float] = {}
         for _, start, end, pid in timed.values():
             busy[pid] = busy.get(pid, 0.0) + end - start
-        usage.append(Usage(tuple(sorted(busy.values(), reverse=True)), time.time() - started))
+        usage.append(Usage(tuple(sorted(busy.values(), reverse=True)), time.time() - started, workers))
     return [timed[k][0] for k in range(len(jobs))]

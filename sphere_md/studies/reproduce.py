@@ -77,14 +77,13 @@ def _checks(grid, out_dir, progress) -> None:
 def _model_checks(grid, out_dir, progress) -> None:
     """The mechanism grid's per-model checks, collision, audit and switch-on (:mod:`sphere_md.studies.ablation_checks`)."""
 
-    raw = os.path.join(out_dir, "raw", f"{plan.radius_study_name('latitude')}__0.nc")
-    for column in ("none", *grid.ablations):
-        kinds = ablation_checks.MODEL_CHECK_KINDS if column != "none" else ablation_checks.MODEL_CHECK_KINDS[:-1]
-        if all(os.path.exists(ablation_checks.check_path(out_dir, kind, column)) for kind in kinds):
-            continue
-        _log(progress, f"checks, collision, audit and switch-on of {column}")
-        ablation_checks.column_checks_subprocess(column, out_dir, tiny=grid.name.startswith("tiny"),
-                                                 raw_sweep_path=raw)
+    for column in _pending_model_checks(grid, out_dir):
+        _model_check_job(column, grid.name, out_dir, progress)
+
+
+def _switch_on_sweep(out_dir) -> str:
+    """The raw sweep the switch-on experiments start from: the correct model's fixed-latitude radius sweep."""
+    return os.path.join(out_dir, "raw", f"{plan.radius_study_name('latitude')}__0.nc")
 
 
 def mechanism_figure(out_dir, tables, grid) -> None:
@@ -179,7 +178,8 @@ def reproduce(out_dir, grid_name: str = "quick", progress: bool = True, jobs: in
     default here) runs everything in this process.  ``sphere-md reproduce`` asks for
     :func:`sphere_md.studies.pool.default_jobs`; a script that asks for more than one must guard its own start with
     ``if __name__ == "__main__":`` (the workers are spawned and import the script's main module).  The mechanism
-    grids run each part in a process of its own, one at a time, whatever ``jobs`` says."""
+    grids, whose models compile too many programs for one process, run each part in a process of its own: with
+    ``jobs`` = 1 one at a time, else each shape group in a new worker, then the per-model checks likewise."""
     grid = plan.GRIDS[grid_name]
     jobs = int(jobs)
     if jobs < 1:
@@ -214,12 +214,56 @@ def _parallel_jobs(grid, all_studies, out_dir, progress) -> list:
     return out
 
 
+#: one model's checks, collision, audit and switch-on (:func:`_model_checks`) in pool.part_cost's unit: ~15 min
+#: of one core on the mechanism grid, against ~10 min for a 24-member radius sweep of T = 200
+MODEL_CHECKS_COST = 7e8
+
+
+def _pending_model_checks(grid, out_dir) -> list:
+    """The models (``"none"`` and the grid's ablations) whose per-model check files are not all written yet."""
+    out = []
+    for column in ("none", *grid.ablations):
+        kinds = ablation_checks.MODEL_CHECK_KINDS if column != "none" else ablation_checks.MODEL_CHECK_KINDS[:-1]
+        if not all(os.path.exists(ablation_checks.check_path(out_dir, kind, column)) for kind in kinds):
+            out.append(column)
+    return out
+
+
+def _model_check_job(column: str, grid_name: str, out_dir: str, progress: bool) -> None:
+    """One model's checks (a job of :mod:`sphere_md.studies.pool`; in a process of its own as in one process)."""
+    grid = plan.GRIDS[grid_name]
+    _log(progress, f"checks, collision, audit and switch-on of {column}")
+    ablation_checks.column_checks_subprocess(column, out_dir, tiny=grid.name.startswith("tiny"),
+                                             raw_sweep_path=_switch_on_sweep(out_dir))
+
+
+def _parallel_isolated(grid, all_studies, out_dir, progress, jobs) -> None:
+    """A mechanism grid on ``jobs`` workers: every pending part (each shape group in a new process: those grids
+    compile too many programs for one), then the per-model checks, whose switch-on starts from the first study's
+    settled sweep, and the paper's checks."""
+    usage = []
+    parts = [job for job in _parallel_jobs(grid, all_studies, out_dir, progress) if job.key[0] == "part"]
+    if parts:
+        _log(progress, f"{len(parts)} parts on {min(jobs, len(parts))} worker processes")
+        pool.run(parts, jobs, usage, fresh=True)
+        _log(progress, f"the parts ran in {usage[-1].line()}")
+    checks_to_run = [pool.Job(_model_check_job, (column, grid.name, out_dir, progress), MODEL_CHECKS_COST,
+                              ("model", column)) for column in _pending_model_checks(grid, out_dir)]
+    checks_to_run += [pool.Job(run_check, (name, grid.name, out_dir, progress), CHECK_COST, ("check", name))
+                      for name in pending_checks(grid, out_dir)]
+    if checks_to_run:
+        pool.run(checks_to_run, jobs, usage, fresh=True)
+        _log(progress, f"the checks ran in {usage[-1].line()}")
+
+
 def _reproduce(out_dir, grid, progress, jobs=1):
     """(REPORT.md's text, the study tables by name: their attributes carry each study's timing)."""
     tables = {}
     all_studies = specs.studies(grid)
     isolate = bool(grid.variant_replicas)
-    if jobs > 1 and not isolate:
+    if jobs > 1 and isolate:
+        _parallel_isolated(grid, all_studies, out_dir, progress, jobs)
+    elif jobs > 1:
         work = _parallel_jobs(grid, all_studies, out_dir, progress)
         if work:
             _log(progress, f"{len(work)} jobs on {min(jobs, len(work))} worker processes")
