@@ -140,14 +140,20 @@ def run_capacities(params: Params, state, skin: float) -> nl.Capacities:
         contacts = n * row_bound(d_max + contact_skin, min_distance) // 2
     contacts = min(contacts, pairs)
 
-    # the largest cell of the smallest band's grid, in true lengths: across, 2 R L / nx of the widest band; along,
-    # at most the equator's 2 pi R / ny (the chart's cells are narrowest there, sphere_md.neighbors)
-    grid = nl.grid_for(params, cutoff)
-    r_max = _max(params.radius)
-    across, around = type(surface)(r_max).cell_dimensions(_max(params.latitude), grid)
+    # the largest cell of any member on its own grid (sphere_md.neighbors.member_grid), in true lengths: across,
+    # 2 R L / nx; along, at most the equator's 2 pi R / ny (the chart's cells are narrowest there)
+    counts = nl.member_grid_for(params, cutoff)
+    radii, latitudes, *counts = np.broadcast_arrays(np.asarray(params.radius, np.float64),
+                                                    np.asarray(params.latitude, np.float64), *counts)
+    cell = 1
+    for k in np.ndindex(radii.shape):
+        across, around = type(surface)(float(radii[k])).cell_dimensions(float(latitudes[k]),
+                                                                        tuple(int(c[k]) for c in counts))
+        cell = max(cell, cell_bound(across, around, min_distance))
+    cell = min(cell, n_slots)
     # the longest parallel a wall can be (the top one of the widest band; every level alike on the strip)
+    r_max = _max(params.radius)
     parallel = float(type(surface)(r_max).parallel_length(math.pi / 2 - _min(params.latitude)))
-    cell = min(cell_bound(across, around, min_distance), n_slots)
 
     width = d_max / 2 + contact_skin + _max(np.abs(np.asarray(params.drive_amplitude)))
     walls = min(2 * wall_bound(parallel, width, min_distance), n_slots) if surface.walls else 1

@@ -438,6 +438,47 @@ def test_vmap_over_two_members_with_different_radii():
         check_list(single, new[m], state.active[m], p)
 
 
+def _padded_ensemble(members):
+    """seam_and_parallel_state of each member, padded with inactive disks to one N, stacked with the params."""
+    states = [seam_and_parallel_state(p) for p in members]
+    n = max(int(s.theta.shape[0]) for s in states)
+
+    def pad(s):
+        extra = n - int(s.theta.shape[0])
+        grown = jax.tree_util.tree_map(lambda x: jnp.concatenate([x, jnp.repeat(x[:1], extra, axis=0)]), s)
+        return dataclasses.replace(grown, active=jnp.arange(n) < n - extra)
+
+    state = jax.tree_util.tree_map(lambda *x: jnp.stack(x), *[pad(s) for s in states])
+    params = jax.tree_util.tree_map(lambda *x: jnp.stack([jnp.asarray(v) for v in x]), *members)
+    return params, state
+
+
+@pytest.mark.parametrize("members", [
+    [Params(radius=1.2, latitude=1.0), Params(radius=5.0), Params(radius=20.0)],
+    [Params(radius=0.6, latitude=1.2, flat=True), Params(radius=10.0, flat=True)]], ids=["sphere", "strip"])
+def test_each_member_builds_on_its_own_grid(members):
+    """A sweep over radius: each member's cells are as many as its own band allows (a member with 1 or 2 cells
+    around a periodic axis beside one with many), so a member's cells hold what they hold when it runs alone, and
+    its list is complete and exact."""
+    params, state = _padded_ensemble(members)
+    pos, _ = jax.vmap(lambda s, p: embedded(s, p))(state, params)
+    skin = 0.4
+    nbrs = neighbors.allocate(pos, state.active, state.diameter, params, skin=skin)
+    cutoff = float(nbrs.cutoff[0])
+    own = [tuple(int(c) for c in neighbors.member_grid(p, jnp.asarray(cutoff, pos.dtype), nbrs.grid))
+           for p in members]
+    assert nbrs.grid == tuple(max(g[k] for g in own) for k in range(len(nbrs.grid)))
+    assert min(g[1] for g in own) <= 2 < max(g[1] for g in own)      # a periodic axis of 1 or 2 cells beside many
+    alone = [neighbors.allocate(pos[m], state.active[m], state.diameter[m], p, skin=skin)
+             for m, p in enumerate(members)]
+    assert [a.grid for a in alone] == own
+    assert nbrs.cell_capacity == max(a.cell_capacity for a in alone)
+    for m, p in enumerate(members):
+        check_list(jax.tree_util.tree_map(lambda x, m=m: x[m], nbrs), pos[m], state.active[m], p)
+    counts = [neighbors.member_grid_for(p, cutoff) for p in members]
+    assert [tuple(int(c) for c in g) for g in counts] == own
+
+
 # --- the run loop: simulate / sweep with pairs="neighbor" ---------------------------------------------------
 
 RUN = dict(steps=200, dt=1e-3, record_every=10, chunk_steps=100)

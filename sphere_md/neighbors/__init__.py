@@ -17,9 +17,11 @@ in neighbouring cells:
 Cells are at least the cutoff wide in both chart directions, so the 3 x 3 block of cells around a disk's cell
 holds every disk closer than the cutoff (across the periodic phi = 0 / 2 pi seam as well; across X the grid
 is not periodic and disks outside the band are clipped into the edge row, which keeps neighbouring rows
-neighbouring).  The grid dimensions (nx, ny) are static: :func:`allocate` picks them on the host from the
-smallest band of all members, so every member's cells are at least the cutoff wide; :func:`update` checks it
-again for the values it is given (and flags ``overflow`` if not).
+neighbouring).  The grid dimensions (nx, ny) of the arrays are static: :func:`allocate` picks them on the host,
+the largest grid of all members; each member builds on its own grid (``member_grid``: as many cells as its band
+allows at least the cutoff wide, at most the static grid), recomputed from its params at every build, so the
+larger radii of a sweep do not get cells many times the cutoff; :func:`update` checks the width again (and flags
+``overflow`` if it fails).
 
 Build: positions -> cell ids -> argsort (cell starts and counts) -> per disk, the candidates of the 3 x 3
 cells (``cell_capacity`` slots each) -> exact geodesic-distance filter (:func:`sphere_md.space.pair_geometry`)
@@ -113,6 +115,8 @@ from sphere_md.neighbors.cells import (  # noqa: F401
     _squared_chord,
     _stencil,
     grid_for,
+    member_grid,
+    member_grid_for,
 )
 from sphere_md.neighbors.compaction import (  # noqa: F401
     _compact_rows,

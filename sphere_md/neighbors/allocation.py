@@ -37,8 +37,11 @@ def _maybe_vmap(fn, batched):
 # Module-level jitted pieces of allocate (static: grid, capacities, batching), so that allocating again for the
 # same shapes (a resumed run, a redone chunk, an ensemble) compiles nothing.
 @functools.partial(jax.jit, static_argnames=("grid", "batched"), compiler_options=RUN_ONCE)
-def _max_occupancy(pos, active, params, grid, batched):
-    return _maybe_vmap(lambda p, a, q: _cells(p, a, q, grid)[-1][:-1].max(initial=0), batched)(pos, active, params)
+def _max_occupancy(pos, active, params, cutoff, grid, batched):
+    def one(p, a, q):
+        return _cells(p, a, q, grid, cutoff.astype(p.dtype))[3][:-1].max(initial=0)
+
+    return _maybe_vmap(one, batched)(pos, active, params)
 
 
 @functools.partial(jax.jit, static_argnames=("grid", "cell_capacity", "batched"), compiler_options=RUN_ONCE)
@@ -136,7 +139,7 @@ def allocate(pos, active, diameter, params: Params, skin: float = DEFAULT_SKIN, 
         return max(int(math.ceil(found * capacity_multiplier)), found + 1)
 
     if cell_capacity is None:
-        occupancy = _max_occupancy(pos, active, params, grid, batched) if count else 0
+        occupancy = _max_occupancy(pos, active, params, cutoff_arr, grid, batched) if count else 0
         cell_capacity = max(grow(int(np.max(occupancy))), min_cell_capacity)
     if max_neighbors is None or max_pairs is None:
         counts, pairs = (_max_count(pos, active, params, cutoff_arr, grid, int(cell_capacity), batched) if count

@@ -15,6 +15,7 @@ from sphere_md.neighbors.cells import (
     _close_candidates,
     _grid_ok,
     _squared_chord,
+    member_grid,
 )
 from sphere_md.neighbors.compaction import _compact_rows, _exclusive_cumsum, _ranks_in_row
 from sphere_md.neighbors.constants import (
@@ -91,7 +92,9 @@ class NeighborList:
                    :func:`sphere_md.simulation.scan_records` makes it at each rebuild and drops it at the end):
                    the contact list when ``contact_capacity`` > 0 and the model has no spin, else the half list
     cell_capacity  static: slots per cell
-    grid           static: (nx, ny), cells across the band (theta) and along it (phi)
+    grid           static: (nx, ny), cells across the band (theta) and along it (phi): the shapes, the largest
+                   grid of the members; each member's own (:func:`sphere_md.neighbors.cells.member_grid`) is at
+                   most this, computed from its params at every build
     contact_capacity   static: slots of the contact list (0: the run loop's pair loop runs over the half list)
     wall_capacity      static: slots of the wall list that comes with the contact list (0: none, the wall law
                        runs over every disk)
@@ -183,7 +186,7 @@ def _build(pos, active, params: Params, cutoff, grid, cell_capacity, max_neighbo
     max_count = jnp.max(count, initial=0)
     pair_i, pair_j, pair_count = half_list(idx, max_pairs)
     overflow = ((max_occupancy > cell_capacity) | (max_count > max_neighbors) | (pair_count > max_pairs)
-                | ~_grid_ok(params, cutoff, grid))
+                | ~_grid_ok(params, cutoff, member_grid(params, cutoff, grid)))
     return (idx, pair_i, pair_j, overflow, max_occupancy.astype(jnp.int32), max_count.astype(jnp.int32),
             pair_count.astype(jnp.int32))
 
