@@ -76,3 +76,24 @@ def test_reproduce_refuses_no_workers_with_one_line(tmp_path, capsys):
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "--jobs 0" in err[0] and "at least 1" in err[0]
     assert not (tmp_path / "out").exists()
+
+
+def test_a_mechanism_grid_runs_its_parts_then_its_model_checks_on_fresh_workers(tmp_path, monkeypatch):
+    """The mechanism grids on --jobs workers: first every part (each group on a new process), then the per-model
+    checks of the models whose files are missing (the switch-on needs the first study's sweep), then the paper's."""
+    from sphere_md.studies import ablation_checks, plan, reproduce
+
+    grid = plan.GRIDS["tiny-mechanism"]
+    calls = []
+    monkeypatch.setattr(pool, "run", lambda jobs, workers, usage=None, fresh=False: (
+        calls.append(([j.key for j in jobs], workers, fresh)), usage.append(pool.Usage((1.0,), 1.0, workers))))
+    out = str(tmp_path)
+    for kind in ablation_checks.MODEL_CHECK_KINDS[:-1]:          # the correct model's checks are there already
+        open(ablation_checks.check_path(out, kind, "none"), "w").close()
+    reproduce._parallel_isolated(grid, specs.studies(grid), out, False, 2)
+    (parts, workers, fresh), (checks, _, fresh_checks) = calls
+    assert workers == 2 and fresh and fresh_checks
+    assert parts and all(key[0] == "part" for key in parts)
+    assert len(parts) == sum(len(s.parts) for s in specs.studies(grid))
+    assert [key for key in checks if key[0] == "model"] == [("model", c) for c in grid.ablations]
+    assert {key[1] for key in checks if key[0] == "check"} == set(reproduce.pending_checks(grid, out))
