@@ -38,8 +38,10 @@ def publish(out_dir: str, results: str = RESULTS, summary: str = SUMMARY, grid_n
     from sphere_md.studies import plan, specs
     from sphere_md.studies.evaluate import load_folder
     from sphere_md.studies.report import report_from_dir
-    from sphere_md.studies.reproduce import mechanism_figure
+    from sphere_md.studies.reproduce import assemble_finished, mechanism_figure
 
+    # a run stopped while its parts ran has no tables yet: those of the studies whose parts all finished
+    assemble_finished(plan.GRIDS[grid_name], out_dir)
     report_from_dir(out_dir)
     # the figure of KE(t) of every model at the smallest and largest R and N, from the tables there so far
     mechanism_figure(out_dir, load_folder(out_dir)[0], plan.GRIDS[grid_name])

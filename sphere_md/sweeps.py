@@ -116,13 +116,16 @@ def members_dataset(result: MembersResult, *, params: Params, radii, ns, replica
         del out["latitude"]
         out["band_width"] = float(band_width)
     n_failed = int(np.sum(result.fault[:, 0] > 0))
-    if n_failed:
+    done = result.done_steps >= steps
+    # a checkpoint is "running" while any member runs on, whatever the guards stopped (member_status says which):
+    # "failed" is the status of a finished file, which a resumed reproduction does not continue
+    if n_failed and (done or n_failed == n_members):
         first = int(np.argmax(result.fault[:, 0] > 0))
         ir, i_n, rep = np.unravel_index(first, grid)
         status = (f"failed: {n_failed} of {n_members} members stopped by a guard (first: radius {radii[ir]:g}, "
                   f"n {ns[i_n]}, replica {rep}: {statuses[first][len('failed: '):]}); see member_status")
     else:
-        status = "complete" if result.done_steps >= steps else "running"
+        status = "complete" if done else "running"
     out.update(members=n_members, replicas=replicas, n_max=n_max, n_devices=result.n_devices, status=status)
     out.update(attrs)
     ds.attrs = {k: attr_value(v) for k, v in out.items()}

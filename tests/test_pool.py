@@ -97,3 +97,36 @@ def test_a_mechanism_grid_runs_its_parts_then_its_model_checks_on_fresh_workers(
     assert len(parts) == sum(len(s.parts) for s in specs.studies(grid))
     assert [key for key in checks if key[0] == "model"] == [("model", c) for c in grid.ablations]
     assert {key[1] for key in checks if key[0] == "check"} == set(reproduce.pending_checks(grid, out))
+
+
+def test_a_stopped_mechanism_run_publishes_the_tables_of_its_finished_studies_only(tmp_path, monkeypatch):
+    """A run stopped in its pool of parts has no tables: publishing builds those of the studies whose parts all
+    finished, from their files, and runs nothing."""
+    from sphere_md.studies import plan, reproduce
+
+    grid = plan.GRIDS["tiny-mechanism"]
+    studies = specs.studies(grid)
+    done = {studies[0].name, studies[3].name}
+    monkeypatch.setattr(runner, "pending_parts", lambda g, study, out: [] if study.name in done else ["a part"])
+    monkeypatch.setattr(runner, "_complete_table", lambda g, study, out: None)
+    built = []
+    monkeypatch.setattr(runner, "run_study", lambda g, study, out, log=None, isolate=False: built.append(study.name))
+    assert reproduce.assemble_finished(grid, str(tmp_path)) == [s.name for s in studies if s.name in done]
+    assert built == [s.name for s in studies if s.name in done]
+
+
+def test_a_failed_checkpoint_with_members_running_is_not_a_finished_part():
+    """Sweeps before session 20 marked a checkpoint "failed" once one member's guard fired: such a file is continued
+    (as running), while a failed file whose members all ended is a result."""
+    def part_file(status, members):
+        return xr.Dataset({"member_status": (("radius", "n", "replica"), np.array(members, dtype=object).reshape(
+            1, 1, -1))}, attrs={"status": status})
+
+    stopped = part_file("failed: 1 of 3 members stopped by a guard", ["failed: overlap at step 5", "running",
+                                                                       "running"])
+    ended = part_file("failed: 1 of 3 members stopped by a guard", ["failed: overlap at step 5", "complete",
+                                                                     "complete"])
+    assert runner._stopped_checkpoint(stopped) and not runner._finished(stopped)
+    assert not runner._stopped_checkpoint(ended) and runner._finished(ended)
+    assert runner._finished(part_file("complete", ["complete"] * 3))
+    assert not runner._finished(part_file("running", ["failed: overlap at step 5", "running", "running"]))

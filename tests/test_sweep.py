@@ -157,6 +157,14 @@ def test_guard_faults_are_per_member(grid):
     ds = sweeps.members_dataset(result, params=params, radii=RADII, ns=NS, replicas=REPLICAS, steps=CHUNK,
                                    attrs={"seed": SEED})
     assert ds.attrs["status"].startswith("failed: 2 of 36 members stopped by a guard")
+    # the same records as a checkpoint of a longer run: "running" while the other members run on (a "failed"
+    # checkpoint was taken by an interrupted reproduction for a finished part)
+    partial = sweeps.members_dataset(result, params=params, radii=RADII, ns=NS, replicas=REPLICAS, steps=2 * CHUNK,
+                                     attrs={"seed": SEED})
+    assert partial.attrs["status"] == "running"
+    partial_status = partial.member_status.values.ravel().astype(str)
+    assert all(partial_status[i].startswith("failed: ") for i in bad)
+    assert all(partial_status[i] == "running" for i in range(36) if i not in bad)
     status = ds.member_status.values.ravel().astype(str)
     assert all(status[i].startswith("failed: a disk centre left the band at step") for i in bad)
     ke = ds.kinetic_energy.values.reshape(36, -1)

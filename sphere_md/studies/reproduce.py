@@ -237,6 +237,19 @@ def _model_check_job(column: str, grid_name: str, out_dir: str, progress: bool) 
                                              raw_sweep_path=_switch_on_sweep(out_dir))
 
 
+def assemble_finished(grid, out_dir, progress: bool = False) -> list:
+    """The tables of the studies whose parts have all finished but that have no table yet (a run stopped in its
+    pool of parts: the tables are built after it), built from their part files without running anything; returns
+    their names.  A study with a part still to run is left as it is."""
+    built = []
+    for study in specs.studies(grid):
+        # no part still to run (started or not) and no table yet
+        if not runner.pending_parts(grid, study, out_dir) and runner._complete_table(grid, study, out_dir) is None:
+            runner.run_study(grid, study, out_dir, log=lambda m: _log(progress, m), isolate=True)
+            built.append(study.name)
+    return built
+
+
 def _parallel_isolated(grid, all_studies, out_dir, progress, jobs) -> None:
     """A mechanism grid on ``jobs`` workers: every pending part (each shape group in a new process: those grids
     compile too many programs for one), then the per-model checks, whose switch-on starts from the first study's

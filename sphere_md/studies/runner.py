@@ -18,6 +18,7 @@ import subprocess
 import sys
 import time
 
+import numpy as np
 import xarray as xr
 
 from sphere_md._version import __version__
@@ -67,14 +68,15 @@ def _params(part: specs.Part):
 
 def run_part(part: specs.Part, path: str, sig: str, resume: xr.Dataset | None = None) -> xr.Dataset:
     """Run one part in this process (checkpointing to ``path``) and write the complete file; return it."""
-    import numpy as np
-
     attrs = {"reproduce_signature": sig}
 
     def keep(partial):
         write_netcdf(partial, path)
 
     kw = dict(callback=keep, attrs=attrs)
+    if resume is not None and _stopped_checkpoint(resume):
+        resume = resume.copy()
+        resume.attrs["status"] = "running"
     started = time.perf_counter()
     with compile_time() as compiled:
         if resume is not None and resume.attrs.get("status") == "running":
@@ -173,9 +175,18 @@ def study_timing(parts) -> dict:
 
 def _finished(ds: xr.Dataset) -> bool:
     """A raw part that ran to its end: complete, or failed (some members stopped by a guard: a result, kept with
-    their status; running it again would stop them again)."""
+    their status; running it again would stop them again) with no member still running."""
     status = str(ds.attrs.get("status", ""))
-    return status == "complete" or status.startswith("failed")
+    return status == "complete" or (status.startswith("failed") and not _stopped_checkpoint(ds))
+
+
+def _stopped_checkpoint(ds: xr.Dataset) -> bool:
+    """A checkpoint that says "failed" while members ran on: sweeps before session 20 gave a partial file that
+    status as soon as one member's guard fired, so a reproduction interrupted after it took the part for finished
+    and the other members ended at that checkpoint.  Its checkpoint is exact: it is continued as a running one."""
+    status = str(ds.attrs.get("status", ""))
+    return (status.startswith("failed") and "member_status" in ds
+            and bool(np.any(ds["member_status"].values.astype(str) == "running")))
 
 
 def run_study(grid, study: specs.Study, out_dir: str, log=None, isolate: bool = False) -> xr.Dataset:
