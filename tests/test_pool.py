@@ -130,3 +130,22 @@ def test_a_failed_checkpoint_with_members_running_is_not_a_finished_part():
     assert not runner._stopped_checkpoint(ended) and runner._finished(ended)
     assert runner._finished(part_file("complete", ["complete"] * 3))
     assert not runner._finished(part_file("running", ["failed: overlap at step 5", "running", "running"]))
+
+
+def test_the_mechanism_figure_takes_a_sweep_that_ended_early(tmp_path):
+    """Every member of an ablation's sweep stopped by its guards: its table has fewer records than the correct
+    model's, and the figure draws it up to its end."""
+    from sphere_md.studies import plan, reproduce
+
+    grid = plan.GRIDS["tiny-mechanism"]
+
+    def table(n_time, seed):
+        values = np.repeat(np.asarray(grid.radii, float), 2)
+        ke = np.random.default_rng(seed).uniform(1.0, 2.0, (values.size, n_time))
+        return xr.Dataset({"value": ("member", values), "kinetic_energy": (("member", "time"), ke)},
+                          coords={"time": np.arange(n_time, dtype=float)})
+
+    tables = {plan.radius_study_name("latitude"): table(9, 0),
+              plan.radius_study_name("latitude", grid.ablations[0]): table(4, 1)}
+    reproduce.mechanism_figure(str(tmp_path), tables, grid)
+    assert (tmp_path / "mechanism_ke.png").stat().st_size > 0

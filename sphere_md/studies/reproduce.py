@@ -93,7 +93,7 @@ def mechanism_figure(out_dir, tables, grid) -> None:
     for title, name_of, values in (("R", lambda c: plan.radius_study_name("latitude", c), grid.radii),
                                    ("N", plan.number_study_name, grid.ns)):
         for value in (min(values), max(values)):
-            curves = {}
+            curves, time = {}, np.zeros(0)
             for column in ("none", *grid.ablations):
                 table = tables.get(name_of(column))
                 if table is None:
@@ -102,10 +102,14 @@ def mechanism_figure(out_dir, tables, grid) -> None:
                 if sel.any():
                     curves["correct" if column == "none" else column] = {
                         "kinetic_energy": table.kinetic_energy.values[sel].astype(np.float64)}
+                    time = table.time.values if table.time.size > time.size else time
             if curves:
-                any_table = tables[name_of("none")] if name_of("none") in tables else next(iter(tables.values()))
-                columns.append(dict(title=f"{title} = {value:g}", legend_title="model", time=any_table.time.values,
-                                    curves=curves))
+                # a sweep whose members all stopped early has fewer records: NaN after its end
+                for curve in curves.values():
+                    ke = curve["kinetic_energy"]
+                    curve["kinetic_energy"] = np.pad(ke, ((0, 0), (0, time.size - ke.shape[1])),
+                                                     constant_values=np.nan)
+                columns.append(dict(title=f"{title} = {value:g}", legend_title="model", time=time, curves=curves))
     if columns:
         plots.figure_ke_curves(columns, os.path.join(out_dir, "mechanism_ke.png"),
                                rows=(("kinetic_energy", "total kinetic energy [m g d]"),),
