@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import subprocess
 
 
 def child_env(path_first: str | None = None, **extra) -> dict:
@@ -24,3 +25,9 @@ def write_json(path: str, result: dict) -> None:
     with open(tmp, "w") as handle:
         json.dump(result, handle, indent=1)
     os.replace(tmp, path)
+
+
+def commit_of(tree: str) -> str:
+    """The short commit of a source tree (its folder name when it is not a git checkout): an A/B side's name."""
+    done = subprocess.run(["git", "-C", tree, "rev-parse", "--short", "HEAD"], capture_output=True, text=True)
+    return done.stdout.strip() or os.path.basename(tree)

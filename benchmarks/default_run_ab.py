@@ -25,12 +25,7 @@ import time
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path.insert(0, HERE)
-from common import write_json  # noqa: E402
-
-
-def commit_of(tree: str) -> str:
-    done = subprocess.run(["git", "-C", tree, "rev-parse", "--short", "HEAD"], capture_output=True, text=True)
-    return done.stdout.strip() or os.path.basename(tree)
+from common import commit_of, write_json  # noqa: E402
 
 
 def one(tree: str, workdir: str, tag: str, site: str | None = None) -> dict:

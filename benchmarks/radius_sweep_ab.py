@@ -18,11 +18,12 @@ import os
 import statistics
 import subprocess
 import sys
+import tempfile
 import time
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path.insert(0, HERE)
-from common import child_env, write_json  # noqa: E402
+from common import child_env, commit_of, write_json  # noqa: E402
 
 
 def child(steps: int) -> dict:
@@ -58,11 +59,6 @@ def one(tree: str, steps: int, cache: str) -> dict:
     return json.loads(done.stdout.strip().splitlines()[-1])
 
 
-def commit_of(tree: str) -> str:
-    done = subprocess.run(["git", "-C", tree, "rev-parse", "--short", "HEAD"], capture_output=True, text=True)
-    return done.stdout.strip() or os.path.basename(tree)
-
-
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("tree_a", nargs="?")
@@ -78,8 +74,6 @@ def main(argv=None) -> int:
     if not (args.tree_a and args.tree_b):
         parser.error("give two source trees (git worktree add /tmp/a COMMIT)")
     names = {args.tree_a: commit_of(args.tree_a), args.tree_b: commit_of(args.tree_b)}
-    import tempfile
-
     rounds = []
     with tempfile.TemporaryDirectory() as workdir:
         for k in range(args.rounds):

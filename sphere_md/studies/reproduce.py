@@ -206,16 +206,22 @@ def reproduce(out_dir, grid_name: str = "quick", progress: bool = True, jobs: in
 CHECK_COST = 1.5e7
 
 
+def _part_jobs(grid, all_studies, out_dir, progress) -> list:
+    """The pool's jobs of every part still to run."""
+    return [pool.Job(runner.run_part_job, (part.to_dict(), path, sig, message if progress else ""),
+                     pool.part_cost(part), pool.part_shape_key(part))
+            for study in all_studies for part, path, sig, message in runner.pending_parts(grid, study, out_dir)]
+
+
+def _check_jobs(grid, out_dir, progress) -> list:
+    """The pool's jobs of every paper's check still to compute."""
+    return [pool.Job(run_check, (name, grid.name, out_dir, progress), CHECK_COST, ("check", name))
+            for name in pending_checks(grid, out_dir)]
+
+
 def _parallel_jobs(grid, all_studies, out_dir, progress) -> list:
     """The pool's jobs: every part still to run, then every check still to compute."""
-    out = []
-    for study in all_studies:
-        for part, path, sig, message in runner.pending_parts(grid, study, out_dir):
-            out.append(pool.Job(runner.run_part_job, (part.to_dict(), path, sig, message if progress else ""),
-                                pool.part_cost(part), pool.part_shape_key(part)))
-    for name in pending_checks(grid, out_dir):
-        out.append(pool.Job(run_check, (name, grid.name, out_dir, progress), CHECK_COST, ("check", name)))
-    return out
+    return _part_jobs(grid, all_studies, out_dir, progress) + _check_jobs(grid, out_dir, progress)
 
 
 #: one model's checks, collision, audit and switch-on (:func:`_model_checks`) in pool.part_cost's unit: ~15 min
@@ -247,8 +253,8 @@ def assemble_finished(grid, out_dir, progress: bool = False) -> list:
     their names.  A study with a part still to run is left as it is."""
     built = []
     for study in specs.studies(grid):
-        # no part still to run (started or not) and no table yet
-        if not runner.pending_parts(grid, study, out_dir) and runner._complete_table(grid, study, out_dir) is None:
+        # no table yet, and no part still to run (started or not)
+        if runner._complete_table(grid, study, out_dir) is None and not runner.pending_parts(grid, study, out_dir):
             runner.run_study(grid, study, out_dir, log=lambda m: _log(progress, m), isolate=True)
             built.append(study.name)
     return built
@@ -259,15 +265,14 @@ def _parallel_isolated(grid, all_studies, out_dir, progress, jobs) -> None:
     compile too many programs for one), then the per-model checks, whose switch-on starts from the first study's
     settled sweep, and the paper's checks."""
     usage = []
-    parts = [job for job in _parallel_jobs(grid, all_studies, out_dir, progress) if job.key[0] == "part"]
+    parts = _part_jobs(grid, all_studies, out_dir, progress)
     if parts:
         _log(progress, f"{len(parts)} parts on {min(jobs, len(parts))} worker processes")
         pool.run(parts, jobs, usage, fresh=True)
         _log(progress, f"the parts ran in {usage[-1].line()}")
     checks_to_run = [pool.Job(_model_check_job, (column, grid.name, out_dir, progress), MODEL_CHECKS_COST,
                               ("model", column)) for column in _pending_model_checks(grid, out_dir)]
-    checks_to_run += [pool.Job(run_check, (name, grid.name, out_dir, progress), CHECK_COST, ("check", name))
-                      for name in pending_checks(grid, out_dir)]
+    checks_to_run += _check_jobs(grid, out_dir, progress)
     if checks_to_run:
         pool.run(checks_to_run, jobs, usage, fresh=True)
         _log(progress, f"the checks ran in {usage[-1].line()}")
