@@ -38,15 +38,20 @@ RUN_LOOP = ("scan_records", "advance")
 
 def byte_compile() -> None:
     """One untimed import of the CLI, so that the timed processes find the byte code a user's earlier one wrote."""
-    subprocess.run([sys.executable, "-c", "import sphere_md.cli; sphere_md.cli.build_parser()"], env=child_env(), check=True)
+    with tempfile.TemporaryDirectory() as elsewhere:
+        subprocess.run([sys.executable, "-c", "import sphere_md.cli; sphere_md.cli.build_parser()"], env=child_env(),
+                       check=True, cwd=elsewhere)
 
 
 def sphere_md_run(cache: str, workdir: str) -> dict:
     env = child_env(SPHERE_MD_CACHE_DIR=cache, JAX_LOG_COMPILES="1")
     out = os.path.join(workdir, "run.nc")
     start = time.perf_counter()
+    # cwd=workdir: "python -m" puts the working folder first on sys.path, ahead of PYTHONPATH, so run from a
+    # checkout it imported that checkout's sphere_md whatever tree benchmarks/default_run_ab.py named (its A/Bs of
+    # two trees before session 21 timed one tree twice)
     done = subprocess.run([sys.executable, "-m", "sphere_md", "run", "--out", out, "--no-progress"], env=env,
-                          capture_output=True, text=True, timeout=1800)
+                          capture_output=True, text=True, timeout=1800, cwd=workdir)
     wall = time.perf_counter() - start
     if done.returncode != 0:
         raise SystemExit(f"sphere-md run failed: {done.stderr[-2000:]}")

@@ -48,6 +48,7 @@ from sphere_md.member_states import (  # noqa: F401  (the grid's members, re-exp
     member_params,
 )
 from sphere_md.params import Params
+from sphere_md.program_store import stored_jit
 from sphere_md.run_config import DEFAULT_SKIN, RunConfig, run_config_of
 from sphere_md.simulation import (
     FAULTS,
@@ -84,8 +85,8 @@ def _members_scan(carry, params, dt, t_start, stop_step=None, *, integrator, n_r
     return jax.vmap(one, axis_name=VMAP_AXIS)(carry, params)
 
 
-advance_members = jax.jit(_members_scan,
-                          static_argnames=("integrator", "n_records", "record_every", "trajectory", "guards"))
+advance_members = stored_jit(_members_scan,
+                             static_argnames=("integrator", "n_records", "record_every", "trajectory", "guards"))
 
 
 advance_members.__doc__ = ("Jitted, member-vmapped :func:`sphere_md.simulation.scan_records`: one compilation "
@@ -109,7 +110,7 @@ def _initial_members(states: State, params: Params, integrator: str, t0, neighbo
     return jax.vmap(lambda s, p, nb: initial_carry(s, p, integrator, t0, neighbors=nb))(states, params, neighbors)
 
 
-@functools.partial(jax.jit, static_argnames=("integrator", "trajectory"), compiler_options=RUN_ONCE)
+@stored_jit(static_argnames=("integrator", "trajectory"), compiler_options=RUN_ONCE)
 def _start_members(states: State, params: Params, integrator, t0, neighbors, trajectory):
     """(the members' initial carry, their records at t0): the start as one program (one compilation, not two)."""
     carry = _initial_members(states, params, integrator, t0, neighbors)

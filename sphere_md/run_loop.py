@@ -27,6 +27,7 @@ from sphere_md.integrators.base import positions_of
 from sphere_md.observables import angular_momentum_z, kinetic_energy, kinetic_energy_rotation
 from sphere_md.pair_sources import contact_state
 from sphere_md.params import Params
+from sphere_md.program_store import stored_jit
 from sphere_md.state import State
 
 # The record keys, from the one table of recorded series (sphere_md.series: units, long names, file variables).
@@ -356,9 +357,9 @@ BARRIER_COMPILER_OPTIONS = {"xla_disable_hlo_passes": "cse_barrier_expander"}
 
 @functools.cache
 def _advance_for(backend: str):
-    return jax.jit(scan_records, static_argnames=("integrator", "n_records", "record_every", "trajectory", "guards",
-                                                  "remat", "axis_name", "pairs"),
-                   compiler_options=BARRIER_COMPILER_OPTIONS if backend == "cpu" else None)
+    return stored_jit(scan_records, static_argnames=("integrator", "n_records", "record_every", "trajectory",
+                                                     "guards", "remat", "axis_name", "pairs"),
+                      compiler_options=BARRIER_COMPILER_OPTIONS if backend == "cpu" else None)
 
 
 def advance_program():
@@ -376,7 +377,7 @@ def advance(carry: SimCarry, params: Params, dt, t_start, **options):
 _initial_carry_jit = jax.jit(initial_carry, static_argnames=("integrator",), compiler_options=RUN_ONCE)
 
 
-@functools.partial(jax.jit, static_argnames=("integrator", "trajectory"), compiler_options=RUN_ONCE)
+@stored_jit(static_argnames=("integrator", "trajectory"), compiler_options=RUN_ONCE)
 def _start_jit(state, params, integrator, t0, neighbors, trajectory):
     """(the initial carry, the record at t0): a run's start as one program (one compilation of ~1 s, not two)."""
     carry = initial_carry(state, params, integrator, t0, neighbors=neighbors)

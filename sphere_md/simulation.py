@@ -41,6 +41,7 @@ from sphere_md.driver import CompileAhead, overflowed, run_chunks, until_fits  #
 from sphere_md.integrators import get_integrator
 from sphere_md.integrators.base import positions_of
 from sphere_md.params import Params
+from sphere_md.program_store import stored_jit
 from sphere_md.rotation import ContactHistory, SpinCarry, remap_history
 from sphere_md.run_config import (  # noqa: F401  (re-exported)
     AUTO_NEIGHBOR_MIN_N,
@@ -134,7 +135,7 @@ def _positions_jit(integrator_carry, params, integrator, batched=False):
     return jax.vmap(one)(integrator_carry, params) if batched else one(integrator_carry, params)
 
 
-@functools.partial(jax.jit, static_argnames=("integrator",), compiler_options=RUN_ONCE)
+@stored_jit(static_argnames=("integrator",), compiler_options=RUN_ONCE)
 def _state_jit(integrator_carry, params, integrator):
     """The State of an integrator carry, as one program (eagerly its chart is ~20 small ops, each compiled once
     and dispatched at every chunk's result)."""

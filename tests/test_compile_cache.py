@@ -8,7 +8,9 @@ import os
 import subprocess
 import sys
 
+import numpy as np
 import pytest
+import xarray as xr
 
 from sphere_md import compile_cache
 from sphere_md.compile_cache import compile_time
@@ -17,6 +19,7 @@ REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 RUN = ["run", "--n", "10", "--radius", "4", "--steps", "200", "--no-progress"]
 COMPILED = "Finished XLA compilation of jit(scan_records)"
 LOADED = "Persistent compilation cache hit for 'jit_scan_records'"
+TRACED = "Finished tracing scan_records_exported"
 
 
 def _run(tmp_path, name, cache, *options):
@@ -53,6 +56,16 @@ def test_the_second_run_loads_the_run_loop_from_the_cache(tmp_path):
     for t in (cold, warm, uncached):
         assert 0 <= t["compile_time_s"] and abs(t["compile_time_s"] + t["stepping_time_s"] - t["wall_time_s"]) < 0.05
     assert warm["compile_time_s"] < cold["compile_time_s"]
+    # the traced programs are kept too (sphere_md.program_store): the warm run traced none of them, and the
+    # stored program, the uncached plain jit and the loaded one step the same numbers bit for bit
+    assert TRACED in first and TRACED not in second and TRACED not in third
+    assert os.listdir(os.path.join(cache, "traced"))
+    with xr.open_dataset(tmp_path / "a.nc") as a, xr.open_dataset(tmp_path / "b.nc") as b, \
+            xr.open_dataset(tmp_path / "c.nc") as c:
+        for other in (b, c):
+            for name in ("kinetic_energy", "dissipated_energy", "theta", "phi"):
+                if name in a:
+                    np.testing.assert_array_equal(a[name].values, other[name].values)
 
 
 def _timing(path) -> dict:

@@ -21,6 +21,7 @@ from sphere_md.neighbors.constants import CONTACT_MARGIN, CONTACT_MULTIPLIER, DE
 from sphere_md.neighbors.tables import _near_pairs
 from sphere_md.neighbors.verlet_list import Capacities, NeighborList, _aligned, rebuild
 from sphere_md.params import LEAF_NAMES, Params
+from sphere_md.program_store import stored_jit
 
 
 def _ensemble_params(params: Params, members: int) -> Params:
@@ -54,8 +55,8 @@ def _max_count(pos, active, params, cutoff, grid, cell_capacity, batched):
     return _maybe_vmap(one, batched)(pos, active, params)
 
 
-@functools.partial(jax.jit, static_argnames=("grid", "cell_capacity", "max_neighbors", "max_pairs", "batched"),
-                   compiler_options=RUN_ONCE)
+@stored_jit(static_argnames=("grid", "cell_capacity", "max_neighbors", "max_pairs", "batched"),
+            compiler_options=RUN_ONCE)
 def _fresh(pos, active, params, cutoff, skin, grid, cell_capacity, max_neighbors, max_pairs, batched):
     def one(p, a, q):
         n = p.shape[0]
