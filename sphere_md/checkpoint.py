@@ -162,13 +162,23 @@ def from_variables(ds: xr.Dataset, template, group: str, where: str = "the file"
     return jax.tree_util.tree_unflatten(jax.tree_util.tree_structure(template), leaves)
 
 
+def members_ran_on(ds: xr.Dataset) -> bool:
+    """A sweep checkpoint whose status says "failed" while some of its members ran on (``member_status``
+    "running"): sweeps before session 20 gave a checkpoint that status as soon as one member's guard fired.  Its
+    checkpoint is exact, so it resumes as a "running" one would (:func:`check_resumable`)."""
+    status = str(ds.attrs.get("status", ""))
+    return (ds.attrs.get("kind", "run") == "sweep" and status.startswith("failed") and "member_status" in ds
+            and bool(np.any(np.asarray(ds["member_status"].values).astype(str) == "running")))
+
+
 def check_resumable(ds: xr.Dataset, kind: str, where: str):
-    """Refuse a file that cannot be resumed: another kind, a finished or failed run, or no checkpoint."""
+    """Refuse a file that cannot be resumed: another kind, a finished or failed run, or no checkpoint (a sweep
+    checkpoint marked "failed" while members ran on, :func:`members_ran_on`, is resumable)."""
     file_kind = ds.attrs.get("kind", "run")
     if file_kind != kind:
         raise FileFormatError(f"{where} is a {file_kind} file; resume it with 'sphere-md {file_kind} --resume'")
     status = str(ds.attrs.get("status", "unknown"))
-    if status not in RESUMABLE:
+    if status not in RESUMABLE and not members_ran_on(ds):
         why = {"complete": "it is complete; there is nothing to resume"}.get(
             status, "a guard stopped it; resuming would meet the same fault (rerun with other options)"
             if status.startswith("failed") else "only 'running' or 'interrupted' files can be resumed")

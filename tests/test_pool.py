@@ -120,7 +120,7 @@ def test_a_failed_checkpoint_with_members_running_is_not_a_finished_part():
     (as running), while a failed file whose members all ended is a result."""
     def part_file(status, members):
         return xr.Dataset({"member_status": (("radius", "n", "replica"), np.array(members, dtype=object).reshape(
-            1, 1, -1))}, attrs={"status": status})
+            1, 1, -1))}, attrs={"status": status, "kind": "sweep"})
 
     stopped = part_file("failed: 1 of 3 members stopped by a guard", ["failed: overlap at step 5", "running",
                                                                        "running"])

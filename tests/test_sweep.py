@@ -19,9 +19,10 @@ import pytest
 import xarray as xr
 
 import sphere_md as sm
+from sphere_md import checkpoint as ckpt
 from sphere_md import ensembles, sweeps
 from sphere_md.cli import main
-from sphere_md.io import compressed_encoding, open_sphere_md, write_netcdf
+from sphere_md.io import FileFormatError, compressed_encoding, open_sphere_md, write_netcdf
 from sphere_md.simulation import SERIES
 
 RADII, NS, REPLICAS = (6.0, 8.0, 10.0), (10, 16, 30), 4
@@ -142,6 +143,21 @@ def test_resumed_sweep_is_bitwise_the_uninterrupted_one(grid):
     for name in ds.variables:
         assert np.array_equal(resumed[name].values, ds[name].values), name
     assert {k: v for k, v in resumed.attrs.items()} == dict(ds.attrs)
+    # a checkpoint a sweep before session 20 wrote "failed" while members ran on resumes the same (`sphere-md
+    # sweep --resume` as the reproduction's runner); one whose members all ended is refused in one sentence
+    legacy = partial.copy()
+    legacy.attrs["status"] = "failed: 1 of 36 members stopped by a guard (first: ...)"
+    member_status = np.full(legacy.member_status.shape, "running", dtype=object)
+    member_status.flat[0] = "failed: overlap deeper than half a diameter at step 7 (disk 3)"
+    legacy["member_status"] = (legacy.member_status.dims, member_status)
+    assert ckpt.members_ran_on(legacy)
+    again = sweeps.resume_sweep(legacy)
+    assert np.array_equal(again.kinetic_energy.values, ds.kinetic_energy.values)
+    legacy["member_status"] = (legacy.member_status.dims, np.where(member_status == "running", "complete",
+                                                                   member_status))
+    assert not ckpt.members_ran_on(legacy)
+    with pytest.raises(FileFormatError, match="a guard stopped it"):
+        sweeps.resume_sweep(legacy)
 
 
 def test_guard_faults_are_per_member(grid):

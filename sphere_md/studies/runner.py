@@ -21,6 +21,7 @@ import time
 import numpy as np
 import xarray as xr
 
+from sphere_md import checkpoint as ckpt
 from sphere_md._version import __version__
 from sphere_md.compile_cache import TIMING_ATTRS, compile_time
 from sphere_md.io import open_sphere_md, write_netcdf
@@ -181,12 +182,10 @@ def _finished(ds: xr.Dataset) -> bool:
 
 
 def _stopped_checkpoint(ds: xr.Dataset) -> bool:
-    """A checkpoint that says "failed" while members ran on: sweeps before session 20 gave a partial file that
-    status as soon as one member's guard fired, so a reproduction interrupted after it took the part for finished
-    and the other members ended at that checkpoint.  Its checkpoint is exact: it is continued as a running one."""
-    status = str(ds.attrs.get("status", ""))
-    return (status.startswith("failed") and "member_status" in ds
-            and bool(np.any(ds["member_status"].values.astype(str) == "running")))
+    """A checkpoint that says "failed" while members ran on (:func:`sphere_md.checkpoint.members_ran_on`): a
+    reproduction interrupted after one took the part for finished, and its other members ended at that
+    checkpoint.  It is continued as a running one."""
+    return ckpt.members_ran_on(ds)
 
 
 def run_study(grid, study: specs.Study, out_dir: str, log=None, isolate: bool = False) -> xr.Dataset:
