@@ -33,8 +33,17 @@ PUBLISHED = ("table_*.nc", "check_*.nc", "fig4_collision*.nc", "audit__*.nc", "s
              "metrics.json", "REPORT.md")
 
 
-def publish(out_dir: str, results: str = RESULTS, summary: str = SUMMARY, grid_name: str = "mechanism") -> str:
-    """Judge ``out_dir`` (whatever it holds), copy its published files into ``results`` and write ``summary``."""
+#: the shorter grid a longer one continues (its published metrics.json): the long summary judges each model at
+#: the longest horizon that ran it (sphere_md.studies.mechanism_verdict.across_horizons)
+SHORTER = {"mechanism-long": ("mechanism", RESULTS)}
+HORIZON_LABEL = "T = {duration:g}"
+
+
+def publish(out_dir: str, results: str = RESULTS, summary: str = SUMMARY, grid_name: str = "mechanism",
+            shorter_results: str | None = None) -> str:
+    """Judge ``out_dir`` (whatever it holds), copy its published files into ``results`` and write ``summary``
+    (for a grid that continues a shorter one, with the verdict across both: ``shorter_results`` the shorter
+    grid's published folder, by default SHORTER's)."""
     from sphere_md.studies import plan, specs
     from sphere_md.studies.evaluate import load_folder
     from sphere_md.studies.report import report_from_dir
@@ -53,15 +62,27 @@ def publish(out_dir: str, results: str = RESULTS, summary: str = SUMMARY, grid_n
     with open(os.path.join(results, "metrics.json")) as handle:
         metrics = json.load(handle)
     planned = [s.name for s in specs.studies(plan.GRIDS[grid_name])]
-    text = summary_text(metrics, planned, grid_name, os.path.relpath(results, os.path.dirname(summary)))
+    shorter = None
+    if grid_name in SHORTER:
+        shorter_name, default_folder = SHORTER[grid_name]
+        folder = shorter_results or default_folder
+        path = os.path.join(folder, "metrics.json")
+        if os.path.exists(path):
+            with open(path) as handle:
+                shorter = (shorter_name, json.load(handle), os.path.relpath(folder, os.path.dirname(summary)))
+    text = summary_text(metrics, planned, grid_name, os.path.relpath(results, os.path.dirname(summary)),
+                        shorter=shorter)
     with open(summary, "w") as handle:
         handle.write(text)
     return text
 
 
-def summary_text(metrics: dict, planned: list, grid_name: str = "mechanism", results_name: str = "mechanism") -> str:
-    """docs/results/mechanism.md from metrics.json (a pure function: every number and verdict comes from it)."""
-    from sphere_md.studies import plan
+def summary_text(metrics: dict, planned: list, grid_name: str = "mechanism", results_name: str = "mechanism",
+                 shorter: tuple | None = None) -> str:
+    """docs/results/mechanism.md from metrics.json (a pure function: every number and verdict comes from it);
+    ``shorter``: (grid name, its metrics.json, its folder relative to the summary) of the shorter grid this one
+    continues, for the verdict across both."""
+    from sphere_md.studies import mechanism_verdict, plan
 
     studies = metrics["studies"]
     done = [name for name in planned if name in studies]
@@ -107,6 +128,19 @@ def summary_text(metrics: dict, planned: list, grid_name: str = "mechanism", res
         if missing:
             lines += ["The verdict above is computed from the studies finished so far: a claim whose study has not "
                       "run is “not run”, which rules no model in.", ""]
+        if shorter is not None and shorter[1].get("mechanism"):
+            short_name, short_metrics, short_folder = shorter
+            labels = {name: HORIZON_LABEL.format(duration=plan.GRIDS[name].duration) for name in (short_name, grid_name)}
+            facts = mechanism_verdict.across_horizons([(labels[short_name], short_metrics["mechanism"]["closing"]),
+                                                       (labels[grid_name], mech["closing"])])
+            lines += [f"## Across both horizons (the `{short_name}` grid and this one)", "",
+                      f"Each model judged by the longest grid that ran all its studies (the `{short_name}` grid's "
+                      f"verdicts from its [metrics.json]({short_folder}/metrics.json)):", "",
+                      "| model | judged at | status |", "|---|---|---|"]
+            for column, verdict in facts["models"].items():
+                lines.append(f"| {'correct model' if column == 'none' else column} | {facts['horizon'][column]} | "
+                             f"{verdict['status']} |")
+            lines += ["", mechanism_verdict.closing_text(facts), ""]
     return "\n".join(lines) + "\n"
 
 

@@ -239,3 +239,52 @@ def test_the_mechanism_summary_is_written_from_metrics(tmp_path):
     assert "a check undecided" in text
     rows["none"]["mech_grows"]["verdict"] = "supported"
     assert "| E_mech grows (gravity on) | supported | supported |" in module.summary_text(metrics, ["number"])
+
+
+def test_each_model_is_judged_at_the_longest_horizon_that_ran_it(tmp_path):
+    """across_horizons: a model rerun at the longer horizon takes that grid's status, one the longer grid did not
+    run (or ran only in part) keeps the shorter grid's; the closing text and the long grid's summary name the
+    horizon of each."""
+    import importlib.util
+    import os
+
+    all_checks = {"check_1": True, "check_2": True, "check_3": True, "check_4": True}
+    trending = _rows(lambda key: "inconclusive" if key == "plateau" else "supported")
+    settled = _rows(lambda key: "supported")
+    against = _rows(lambda key: "contradicted" if key == "mech_grows" else "supported")
+    pending = _rows(lambda key: "not run" if key.endswith("band_width") else
+                    ("inconclusive" if key == "late_vs_radius_latitude" else "supported"))
+    short = mv.closing({"none": {"rows": against, "checks": all_checks},
+                        "radial-to-tangential": {"rows": trending, "checks": all_checks},
+                        "frame-difference": {"rows": against, "checks": all_checks},
+                        "coordinate-normal": {"rows": trending, "checks": all_checks}})
+    long = mv.closing({"none": {"rows": against, "checks": all_checks},
+                       "radial-to-tangential": {"rows": settled, "checks": all_checks},
+                       "coordinate-normal": {"rows": pending, "checks": all_checks}})
+    facts = mv.across_horizons([("T = 200", short), ("T = 400", long)])
+    assert facts["horizon"] == {"none": "T = 400", "radial-to-tangential": "T = 400", "frame-difference": "T = 200",
+                                "coordinate-normal": "T = 200"}
+    assert facts["reproducing"] == ["radial-to-tangential"]
+    assert facts["models"]["coordinate-normal"]["status"] == "not shown to reproduce the paper"
+    assert facts["models"]["frame-difference"]["status"] == "ruled out"
+    text = mv.closing_text(facts)
+    assert "`frame-difference` (judged at T = 200) is ruled out" in text
+    assert "**radial-to-tangential**" in text
+    # the long grid's summary carries the table and paragraph across both
+    path = os.path.join(os.path.dirname(__file__), "..", "experiments", "paper_mechanism.py")
+    spec = importlib.util.spec_from_file_location("paper_mechanism", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    passes = dict(all_checks)
+    models = {c: {"passes": passes, "checks": {}, "variants": {"plateau_vs_dt": {"verdict": "not run"}}}
+              for c in long["models"]}
+    rows = {"none": against, "radial-to-tangential": settled, "coordinate-normal": pending}
+    metrics = {"studies": {"number": {"wall_time_s": 10.0}}, "rows": rows,
+               "mechanism": {"models": models, "closing": long, "closing_text": mv.closing_text(long)}}
+    shorter = ("mechanism", {"mechanism": {"closing": short}}, "mechanism")
+    summary = module.summary_text(metrics, ["number"], "mechanism-long", "mechanism_long", shorter=shorter)
+    assert "## Across both horizons" in summary
+    assert "| frame-difference | T = 200 | ruled out |" in summary
+    assert "| radial-to-tangential | T = 400 | reproduces the paper |" in summary
+    assert text in summary
+    assert "Across both horizons" not in module.summary_text(metrics, ["number"], "mechanism-long", "mechanism_long")

@@ -219,9 +219,24 @@ def closing(columns: dict) -> dict:
     return dict(models=verdict, reproducing=[c for c, v in verdict.items() if v["status"] == "reproduces the paper"])
 
 
+def across_horizons(grids: list) -> dict:
+    """One closing over grids of growing horizon (``[(label, closing facts), ...]``, shortest first, e.g. the
+    mechanism grid at T = 200 and the mechanism-long grid at T = 400): each model is judged by the longest grid
+    that ran all its studies (its status there is not "undecided: studies not run yet"), else by the longest that
+    ran it at all.  ``horizon`` says which grid judged each model; :func:`closing_text` names it."""
+    models, horizon = {}, {}
+    for label, facts in grids:
+        for column, verdict in facts["models"].items():
+            if column not in models or verdict["status"] != "undecided: studies not run yet":
+                models[column], horizon[column] = verdict, label
+    return dict(models=models, horizon=horizon,
+                reproducing=[c for c, v in models.items() if v["status"] == "reproduces the paper"])
+
+
 def closing_text(facts: dict) -> str:
-    """The closing paragraph, from :func:`closing` (no number or name is typed here)."""
+    """The closing paragraph, from :func:`closing` or :func:`across_horizons` (no number or name is typed here)."""
     models = facts["models"]
+    horizon = facts.get("horizon", {})
     sentences = []
     if facts["reproducing"]:
         sentences.append("Reproducing all four claims of the paper while passing every check its authors ran: "
@@ -234,7 +249,7 @@ def closing_text(facts: dict) -> str:
         if column in facts["reproducing"]:
             continue
         name = "the correct model" if column == "none" else f"`{column}`"
-        name = name[0].upper() + name[1:]
+        name = name[0].upper() + name[1:] + (f" (judged at {horizon[column]})" if column in horizon else "")
         order = ("contradicted", "inconclusive", "not run")
         first = {}
         for r in sorted(v["reasons"], key=lambda r: order.index(r["verdict"]) if r["verdict"] in order else 3):
