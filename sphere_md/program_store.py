@@ -33,6 +33,7 @@ import threading
 import types
 
 import jax
+import numpy as np
 
 #: modules whose functions are keyed by name (their code is covered by the package digest or the versions)
 _NAMED_MODULES = ("sphere_md", "jax_md", "jax", "numpy", "functools", "operator", "math", "builtins")
@@ -83,6 +84,10 @@ def _token(value, depth: int = 0) -> str:
         raise _Unstable("too deep")
     if value is None or isinstance(value, (bool, int, float, complex, str, bytes)):
         return f"{type(value).__name__}:{value!r}"
+    if isinstance(value, (np.ndarray, np.generic, jax.Array)):
+        # by value, every element (a repr would elide the middle of a large array)
+        host = np.asarray(value)
+        return f"array({host.dtype},{host.shape},{hashlib.sha256(host.tobytes()).hexdigest()[:32]})"
     if isinstance(value, (tuple, list, frozenset, set)):
         items = [_token(v, depth + 1) for v in value]
         return f"{type(value).__name__}({','.join(sorted(items) if isinstance(value, (set, frozenset)) else items)})"
@@ -122,11 +127,12 @@ def _aval(leaf) -> jax.ShapeDtypeStruct:
 def _key(fun, compiler_options, static: dict, in_tree, avals) -> str:
     material = [
         _package_digest(), _versions(), f"x64={jax.config.jax_enable_x64}", jax.default_backend(),
+        f"precision={jax.config.jax_default_matmul_precision},promotion={jax.config.jax_numpy_dtype_promotion}",
         os.environ.get("XLA_FLAGS", ""), f"{fun.__module__}.{fun.__qualname__}", _token(compiler_options),
         _token(static), repr(in_tree),
         ";".join(f"{a.shape}{a.dtype}{'w' if a.weak_type else ''}" for a in avals),
     ]
-    if " at 0x" in material[8]:
+    if " at 0x" in material[9]:
         raise _Unstable("a pytree node's static data has no stable name")
     return hashlib.sha256("\n".join(material).encode()).hexdigest()[:40]
 

@@ -86,6 +86,12 @@ def test_what_has_no_stable_name_is_not_stored(folder):
         assert f._entry((jnp.arange(3.0), 2.0, unstable), {}) is None
     with pytest.raises(program_store._Unstable):
         program_store._token(object())
+    # arrays by every element: two large arrays that differ in the middle are two keys (a repr elides it)
+    big = np.zeros(5000)
+    other = big.copy()
+    other[2500] = 1.0
+    assert program_store._token(big) != program_store._token(other)
+    assert program_store._token(big) == program_store._token(np.zeros(5000))
     # named values: stable text, the same in any process
     assert program_store._token(jnp.float32) == program_store._token(jnp.float32)
     assert "sphere_md.params" in program_store._token(__import__("sphere_md").Params)
