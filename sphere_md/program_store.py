@@ -214,8 +214,8 @@ class StoredFunction:
         """(entry, the dynamic arguments' leaves), or None where nothing is stored (no folder, an unstable key,
         or a program export cannot serialize)."""
         folder = store_folder()
-        if folder is None or jax.device_count() != 1:
-            return None                       # (sharded members keep jax.jit's own placement)
+        if folder is None or jax.device_count() != 1 or not hasattr(jax, "typeof"):
+            return None                       # (sharded members keep jax.jit's own placement; an older jax: none)
         static, names, dynamic = self._split(args, kwargs)
         leaves, in_tree = jax.tree_util.tree_flatten(dynamic)
         if any(isinstance(leaf, jax.core.Tracer) for leaf in leaves):
