@@ -7,10 +7,8 @@ netCDF attributes cannot hold booleans or None: flags are stored as 0/1 and an a
 
 from __future__ import annotations
 
-import contextlib
 import math
 import os
-import tempfile
 from importlib import metadata
 
 import numpy as np
@@ -18,6 +16,7 @@ import xarray as xr
 
 from sphere_md import series as series_table
 from sphere_md._version import __version__
+from sphere_md.atomic import atomic_output  # noqa: F401  (re-exported: sphere_md.io.atomic_output)
 from sphere_md.compile_cache import TIMING_ATTRS
 from sphere_md.params import LEAF_NAMES, Params
 from sphere_md.state import State, make_state
@@ -163,28 +162,6 @@ def to_xarray(result, attrs: dict | None = None) -> xr.Dataset:
         out.update(attrs)
     ds.attrs = {k: attr_value(v) for k, v in out.items()}
     return ds
-
-
-@contextlib.contextmanager
-def atomic_output(path, suffix: str = ""):
-    """Yield a temporary name in ``path``'s folder; on success fsync it and rename it over ``path``.
-
-    A reader never sees a partial file, and a failed write (any exception, KeyboardInterrupt included) leaves
-    neither a temporary file nor a changed ``path``.
-    """
-    path = os.fspath(path)
-    folder = os.path.dirname(os.path.abspath(path))
-    fd, tmp = tempfile.mkstemp(prefix=".tmp-" + os.path.basename(path) + "-", suffix=suffix, dir=folder)
-    os.close(fd)
-    try:
-        yield tmp
-        with open(tmp, "rb+") as handle:
-            os.fsync(handle.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
 
 
 def write_netcdf(ds: xr.Dataset, path, encoding: dict | None = None):

@@ -28,12 +28,13 @@ import hashlib
 import inspect
 import os
 import pickle
-import tempfile
 import threading
 import types
 
 import jax
 import numpy as np
+
+from sphere_md.atomic import atomic_output
 
 #: modules whose functions are keyed by name (their code is covered by the package digest or the versions)
 _NAMED_MODULES = ("sphere_md", "jax_md", "jax", "numpy", "functools", "operator", "math", "builtins")
@@ -124,31 +125,22 @@ def _aval(leaf) -> jax.ShapeDtypeStruct:
     return jax.ShapeDtypeStruct(typed.shape, typed.dtype, weak_type=typed.weak_type)
 
 
+def _configs() -> tuple:
+    """The JAX settings a traced program depends on beyond its arguments (part of every key)."""
+    return (jax.config.jax_enable_x64, jax.default_backend(), jax.config.jax_default_matmul_precision,
+            jax.config.jax_numpy_dtype_promotion, os.environ.get("XLA_FLAGS", ""))
+
+
 def _key(fun, compiler_options, static: dict, in_tree, avals) -> str:
+    tree_text = repr(in_tree)
+    if " at 0x" in tree_text:
+        raise _Unstable("a pytree node's static data has no stable name")
     material = [
-        _package_digest(), _versions(), f"x64={jax.config.jax_enable_x64}", jax.default_backend(),
-        f"precision={jax.config.jax_default_matmul_precision},promotion={jax.config.jax_numpy_dtype_promotion}",
-        os.environ.get("XLA_FLAGS", ""), f"{fun.__module__}.{fun.__qualname__}", _token(compiler_options),
-        _token(static), repr(in_tree),
+        _package_digest(), _versions(), repr(_configs()), f"{fun.__module__}.{fun.__qualname__}",
+        _token(compiler_options), _token(static), tree_text,
         ";".join(f"{a.shape}{a.dtype}{'w' if a.weak_type else ''}" for a in avals),
     ]
-    if " at 0x" in material[9]:
-        raise _Unstable("a pytree node's static data has no stable name")
     return hashlib.sha256("\n".join(material).encode()).hexdigest()[:40]
-
-
-def _write_atomically(path: str, data: bytes) -> None:
-    folder = os.path.dirname(path)
-    os.makedirs(folder, exist_ok=True)
-    handle, temporary = tempfile.mkstemp(dir=folder, prefix=".tmp-")
-    try:
-        with os.fdopen(handle, "wb") as out:
-            out.write(data)
-        os.replace(temporary, path)
-    except BaseException:
-        if os.path.exists(temporary):
-            os.unlink(temporary)
-        raise
 
 
 @dataclasses.dataclass(frozen=True)
@@ -172,6 +164,7 @@ class StoredFunction:
         self._jitted = jax.jit(fun, static_argnames=self._static, compiler_options=self._options)
         self._signature = inspect.signature(fun)
         self._entries: dict[str, _Entry | None] = {}
+        self._keys: dict[tuple, str] = {}      # argument signature -> key ("": not stored)
         self._lock = threading.Lock()
         self._key_locks: dict[str, threading.Lock] = {}
         functools.update_wrapper(self, fun)
@@ -221,9 +214,21 @@ class StoredFunction:
         if any(isinstance(leaf, jax.core.Tracer) for leaf in leaves):
             return None                       # called inside another trace: inlined there, nothing to keep
         avals = [_aval(leaf) for leaf in leaves]
+        # the key's tokens and digest once per signature, not at every call (the run loop is called every chunk)
         try:
-            key = _key(self._fun, self._options, static, in_tree, avals)
-        except _Unstable:
+            signature = (in_tree, tuple((a.shape, a.dtype, a.weak_type) for a in avals),
+                         tuple(static.items()), _configs())
+            key = self._keys.get(signature)
+        except TypeError:            # an unhashable static value: keyed from scratch
+            signature, key = None, None
+        if key is None:
+            try:
+                key = _key(self._fun, self._options, static, in_tree, avals)
+            except _Unstable:
+                key = ""
+            if signature is not None:
+                self._keys[signature] = key
+        if not key:
             return None
         entry = self._entries.get(key, False)
         if entry is False:
@@ -266,7 +271,9 @@ class StoredFunction:
                 return None
             out_tree = trees[-1]
             try:
-                _write_atomically(path, pickle.dumps((out_tree, bytes(serialized))))
+                os.makedirs(os.path.dirname(path), exist_ok=True)
+                with atomic_output(path) as temporary, open(temporary, "wb") as handle:
+                    handle.write(pickle.dumps((out_tree, bytes(serialized))))
             except OSError:
                 pass                          # an unwritable folder must never stop a run
 

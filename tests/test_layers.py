@@ -17,7 +17,7 @@ PACKAGE = pathlib.Path(__file__).resolve().parent.parent / "sphere_md"
 LAYERS = [
     # 0 foundations: pytrees, kernels, single-value checks, the cache, analysis of bare point sets
     {"_pytree", "_version", "backend", "inputs", "compile_cache", "defects", "records", "series", "plots",
-     "contact_laws", "compile_options", "program_store"},
+     "contact_laws", "compile_options", "program_store", "atomic"},
     # 1 the geometry
     {"surfaces", "surfaces.base", "surfaces.sphere_geometry", "surfaces.sphere", "surfaces.strip", "surfaces.full_sphere"},
     # 2 model data and files

@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 import xarray as xr
 
+from sphere_md import checkpoint as ckpt
 from sphere_md.studies import pool, runner, specs
 
 
@@ -126,8 +127,8 @@ def test_a_failed_checkpoint_with_members_running_is_not_a_finished_part():
                                                                        "running"])
     ended = part_file("failed: 1 of 3 members stopped by a guard", ["failed: overlap at step 5", "complete",
                                                                      "complete"])
-    assert runner._stopped_checkpoint(stopped) and not runner._finished(stopped)
-    assert not runner._stopped_checkpoint(ended) and runner._finished(ended)
+    assert ckpt.members_ran_on(stopped) and not runner._finished(stopped)
+    assert not ckpt.members_ran_on(ended) and runner._finished(ended)
     assert runner._finished(part_file("complete", ["complete"] * 3))
     assert not runner._finished(part_file("running", ["failed: overlap at step 5", "running", "running"]))
 

@@ -75,12 +75,10 @@ def run_part(part: specs.Part, path: str, sig: str, resume: xr.Dataset | None = 
         write_netcdf(partial, path)
 
     kw = dict(callback=keep, attrs=attrs)
-    if resume is not None and _stopped_checkpoint(resume):
-        resume = resume.copy()
-        resume.attrs["status"] = "running"
     started = time.perf_counter()
     with compile_time() as compiled:
-        if resume is not None and resume.attrs.get("status") == "running":
+        # an older checkpoint marked "failed" while members ran on resumes too (sphere_md.checkpoint)
+        if resume is not None and (resume.attrs.get("status") == "running" or ckpt.members_ran_on(resume)):
             ds = sweep(None, None, None, resume=resume, **kw)
         else:
             ds = sweep(_params(part), list(part.radii), list(part.ns), replicas=part.replicas, seed=part.seed,
@@ -178,14 +176,7 @@ def _finished(ds: xr.Dataset) -> bool:
     """A raw part that ran to its end: complete, or failed (some members stopped by a guard: a result, kept with
     their status; running it again would stop them again) with no member still running."""
     status = str(ds.attrs.get("status", ""))
-    return status == "complete" or (status.startswith("failed") and not _stopped_checkpoint(ds))
-
-
-def _stopped_checkpoint(ds: xr.Dataset) -> bool:
-    """A checkpoint that says "failed" while members ran on (:func:`sphere_md.checkpoint.members_ran_on`): a
-    reproduction interrupted after one took the part for finished, and its other members ended at that
-    checkpoint.  It is continued as a running one."""
-    return ckpt.members_ran_on(ds)
+    return status == "complete" or (status.startswith("failed") and not ckpt.members_ran_on(ds))
 
 
 def run_study(grid, study: specs.Study, out_dir: str, log=None, isolate: bool = False) -> xr.Dataset:
